@@ -1,0 +1,134 @@
+"""The Gaussian mixture belief b_k = sum_i w_i N(mu_i, Sigma_i), held as arrays."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.special import logsumexp
+
+from ..geometry import pose_residual, wrap_angle
+
+
+@dataclass
+class GaussianMixtureBelief:
+    """means (M, 3), covs (M, 3, 3), log_weights (M,) normalised in log space, beta (M,) the
+    per-mode divergence time of Alg. 3 (s), ids (M,) stable integer labels for plots and logs."""
+
+    means: np.ndarray
+    covs: np.ndarray
+    log_weights: np.ndarray
+    beta: np.ndarray
+    ids: np.ndarray = field(default=None)
+
+    def __post_init__(self):
+        self.means = np.asarray(self.means, dtype=float).reshape(-1, 3).copy()
+        self.means[:, 2] = wrap_angle(self.means[:, 2])
+        M = len(self.means)
+        self.covs = np.asarray(self.covs, dtype=float).reshape(M, 3, 3).copy()
+        self.log_weights = np.asarray(self.log_weights, dtype=float).reshape(M).copy()
+        self.beta = np.asarray(self.beta, dtype=float).reshape(M).copy()
+        self.ids = np.arange(M) if self.ids is None else np.asarray(self.ids, dtype=np.int64).reshape(M).copy()
+        if M:
+            self.log_weights -= logsumexp(self.log_weights)
+
+    @staticmethod
+    def uniform(means, cov):
+        means = np.asarray(means, dtype=float).reshape(-1, 3)
+        M = len(means)
+        return GaussianMixtureBelief(means, np.broadcast_to(cov, (M, 3, 3)), np.full(M, -np.log(max(M, 1))), np.zeros(M))
+
+    def __len__(self):
+        return len(self.means)
+
+    @property
+    def weights(self):
+        return np.exp(self.log_weights)
+
+    def best(self) -> int:
+        return int(np.argmax(self.log_weights))
+
+    def is_localized(self, threshold: float) -> bool:
+        return len(self) >= 1 and float(np.exp(self.log_weights.max())) >= threshold
+
+    def subset(self, keep):
+        keep = np.asarray(keep)
+        return GaussianMixtureBelief(self.means[keep], self.covs[keep], self.log_weights[keep], self.beta[keep], self.ids[keep])
+
+    def copy(self):
+        return self.subset(np.arange(len(self)))
+
+    def check_invariants(self, tol: float = 1e-6):
+        """Raise AssertionError unless weights are finite and normalised and every covariance is
+        symmetric positive definite (the belief checks itself; tests call this)."""
+        assert np.all(np.isfinite(self.means)), "non-finite mean"
+        assert np.all(np.isfinite(self.log_weights)), "non-finite weight"
+        assert abs(np.exp(self.log_weights).sum() - 1.0) < 1e-6, "weights not normalised"
+        assert np.allclose(self.covs, np.swapaxes(self.covs, 1, 2), atol=tol), "covariance not symmetric"
+        assert np.all(np.linalg.eigvalsh(self.covs) > 0), "covariance not positive definite"
+
+
+def merge_modes(means, covs, log_weights, beta, threshold: float, ids=None):
+    """Merge modes whose squared Mahalanobis distance d^2 = r^T (P_i + P_j)^-1 r < threshold
+    (r the pose residual, heading wrapped) by moment matching. Greedy: the heaviest mode absorbs
+    its unmerged neighbours. Returns (means, covs, log_weights, beta, ids, n_merged)."""
+    M = len(means)
+    ids = np.arange(M) if ids is None else ids
+    if M < 2 or threshold <= 0:
+        return means, covs, log_weights, beta, ids, 0
+    # candidate pairs: KD-tree on positions scaled by the largest position std, then exact test
+    pos_std = np.sqrt(np.maximum(covs[:, 0, 0], covs[:, 1, 1]))
+    radius = 2.0 * np.sqrt(threshold) * float(pos_std.max()) * np.sqrt(2.0)
+    if M <= 256:
+        i, j = np.triu_indices(M, 1)
+    else:
+        pairs = cKDTree(means[:, :2]).query_pairs(radius, output_type="ndarray")
+        if len(pairs) == 0:
+            return means, covs, log_weights, beta, ids, 0
+        i, j = pairs[:, 0], pairs[:, 1]
+    r = pose_residual(means[i], means[j])
+    S = covs[i] + covs[j]
+    d2 = np.einsum("ka,ka->k", r, np.linalg.solve(S, r[..., None])[..., 0])
+    close = d2 < threshold
+    if not close.any():
+        return means, covs, log_weights, beta, ids, 0
+    i, j = i[close], j[close]
+    order = np.argsort(-log_weights, kind="stable")
+    rank = np.empty(M, dtype=np.int64)
+    rank[order] = np.arange(M)
+    # each pair points from the heavier mode to the lighter one
+    heavy = np.where(rank[i] < rank[j], i, j)
+    light = np.where(rank[i] < rank[j], j, i)
+    owner = np.arange(M)
+    absorbed = np.zeros(M, dtype=bool)
+    neighbours = {}
+    for h, l in zip(heavy, light):
+        neighbours.setdefault(int(h), []).append(int(l))
+    for m in order:  # loop over merge groups only (rare after initialization)
+        m = int(m)
+        if absorbed[m] or m not in neighbours:
+            continue
+        for l in neighbours[m]:
+            if not absorbed[l] and owner[l] == l:
+                owner[l] = m
+                absorbed[l] = True
+    groups = np.unique(owner)
+    inv = np.searchsorted(groups, owner)
+    lw_group = np.full(len(groups), -np.inf)
+    np.logaddexp.at(lw_group, inv, log_weights)
+    wn = np.exp(log_weights - lw_group[inv])  # weight within its group
+    ref = means[groups[inv]]
+    d = pose_residual(means, ref)
+    mean_d = np.zeros((len(groups), 3))
+    np.add.at(mean_d, inv, wn[:, None] * d)
+    out_mu = means[groups] + mean_d
+    out_mu[:, 2] = wrap_angle(out_mu[:, 2])
+    dd = pose_residual(means, out_mu[inv])
+    spread = covs + dd[:, :, None] * dd[:, None, :]
+    out_P = np.zeros((len(groups), 3, 3))
+    np.add.at(out_P, inv, wn[:, None, None] * spread)
+    out_P = 0.5 * (out_P + np.swapaxes(out_P, 1, 2))
+    out_beta = np.zeros(len(groups))
+    np.add.at(out_beta, inv, wn * beta)
+    return out_mu, out_P, lw_group, out_beta, ids[groups], int(M - len(groups))

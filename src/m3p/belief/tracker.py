@@ -1,0 +1,243 @@
+"""EKF multi-hypothesis tracking with negative information (paper V-B.4, Alg. 3).
+
+One step function, :meth:`MultiHypothesisTracker.step_batch`, serves both the executor (B = 1
+belief, the noisy true sensor's scans) and the planner's rollouts (B = candidates x hypothesised
+truths, noise-free scans): what is evaluated is what is executed. Arrays are batch-first:
+means (B, M, 3), covs (B, M, 3, 3), log_w (B, M) (-inf for a dead slot), beta (B, M).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.special import logsumexp
+from scipy.stats import chi2
+
+from ..config import TrackerConfig
+from ..geometry import wrap_angle
+from ..models.sensor import Detections, innovation
+from .mixture import GaussianMixtureBelief, merge_modes
+
+LOG_2PI = np.log(2.0 * np.pi)
+
+
+@dataclass
+class StepInfo:
+    """What one tracker step did (for the episode log)."""
+
+    pruned: list = field(default_factory=list)  # ids of pruned modes
+    merged: int = 0
+    n_matched: np.ndarray | None = None  # (M,) matched pairs per mode (before pruning)
+    n_predicted: np.ndarray | None = None
+    inconsistent: bool = False  # no mode explained what the robot saw
+    max_loglik: float = 0.0
+
+
+class MultiHypothesisTracker:
+    def __init__(self, motion, sensor, cfg: TrackerConfig):
+        self.motion = motion
+        self.sensor = sensor
+        self.cfg = cfg
+        self.gate = float(chi2.ppf(cfg.gate_prob, df=2))
+        sc = sensor.cfg
+        self.log_clutter = np.log(cfg.clutter_rate / (sc.max_range * 2.0 * sc.half_fov))
+
+    # --------------------------------------------------------------- single belief
+    def step(self, belief: GaussianMixtureBelief, u, det: Detections, merge: bool = True):
+        """Predict with control u (2,), update with one scan; prune and merge. Returns
+        (new belief, StepInfo)."""
+        M = len(belief)
+        ids = det.ids[None, :]
+        z = det.z[None, :, :]
+        means, covs, lw, beta, alive, aux = self.step_batch(
+            belief.means[None], belief.covs[None], belief.log_weights[None], belief.beta[None],
+            np.ones((1, M), dtype=bool), np.asarray(u, dtype=float)[None], ids, z)
+        keep = alive[0]
+        info = StepInfo(pruned=[int(i) for i in belief.ids[~keep]], n_matched=aux["n_match"][0],
+                        n_predicted=aux["n_pred"][0], inconsistent=bool(aux["inconsistent"][0]),
+                        max_loglik=float(aux["max_loglik"][0]))
+        mu, P, l, bt, mid = means[0, keep], covs[0, keep], lw[0, keep], beta[0, keep], belief.ids[keep]
+        if merge:
+            mu, P, l, bt, mid, info.merged = merge_modes(mu, P, l, bt, self.cfg.merge_mahalanobis, mid)
+        return GaussianMixtureBelief(mu, P, l, bt, mid), info
+
+    def update_only(self, belief: GaussianMixtureBelief, det: Detections, merge: bool = True):
+        """Measurement update without motion (u = 0 gives f = identity, Q = the model's noise at
+        rest; used by the stationary initialization)."""
+        return self.step(belief, np.zeros(2), det, merge=merge)
+
+    # --------------------------------------------------------------- batched core
+    def predict(self, means, covs, u):
+        """EKF predict. u broadcasts against means[..., :2]."""
+        u = np.broadcast_to(np.asarray(u, dtype=float)[..., None, :] if np.ndim(u) == means.ndim - 1 else u,
+                            means.shape[:-1] + (2,))
+        F = self.motion.df_dx(means, u)
+        G = self.motion.df_dw(means, u)
+        Q = self.motion.Q(u)
+        means = self.motion.f(means, u)
+        covs = F @ covs @ np.swapaxes(F, -1, -2) + G @ Q @ np.swapaxes(G, -1, -2)
+        covs = 0.5 * (covs + np.swapaxes(covs, -1, -2))  # symmetrise against round-off
+        return means, covs
+
+    def step_batch(self, means, covs, log_w, beta, alive, u, det_ids, det_z):
+        """One predict + update + prune over B independent mixtures.
+
+        u (B, 2); det_ids (B, D) with -1 padding; det_z (B, D, 2). Returns
+        (means, covs, log_w, beta, alive, aux) with aux per-mode counts (B, M)."""
+        cfg = self.cfg
+        B, M = log_w.shape
+        means, covs = self.predict(means, covs, u)
+        beta = beta.copy()
+        log_w = log_w.copy()
+
+        # ---- predicted visible landmarks of every live mode (soft edge: widened region)
+        flat = np.flatnonzero(alive.ravel())
+        fm = means.reshape(B * M, 3)
+        fP = covs.reshape(B * M, 3, 3)
+        pi, pl, zhat = self.sensor.visible(fm[flat], range_margin=cfg.edge_range, bearing_margin=cfg.edge_bearing)
+        pf = flat[pi]  # flat mode index of each predicted pair
+        pb = pf // M
+        sc = self.sensor.cfg
+        hard = (zhat[:, 0] <= sc.max_range) & (np.abs(zhat[:, 1]) <= sc.half_fov)
+        pd = cfg.p_detect * _ramp(sc.max_range - zhat[:, 0], cfg.edge_range) * _ramp(
+            sc.half_fov - np.abs(zhat[:, 1]), cfg.edge_bearing)
+        lm_ids = self.sensor.lm_ids[pl]
+        D = det_ids.shape[1]
+        n_det = (det_ids >= 0).sum(axis=1)  # (B,)
+
+        # ---- candidate pairs: same id only; Mahalanobis with S = H P H^T + R; chi-square gate
+        H = self.sensor.dh_dx(fm[pf], self.sensor.lm_xy[pl])  # (P, 2, 3)
+        Rm = self.sensor.R(zhat[:, 0])  # (P, 2, 2)
+        S = H @ fP[pf] @ np.swapaxes(H, 1, 2) + Rm
+        Sinv = np.linalg.inv(S)
+        same = det_ids[pb] == lm_ids[:, None]  # (P, D)
+        nu = innovation(det_z[pb], zhat[:, None, :])  # (P, D, 2)
+        d2 = np.einsum("pda,pab,pdb->pd", nu, Sinv, nu)
+        gated = same & (d2 <= self.gate)
+        k_idx, d_idx = self._assign(pf, gated, d2, D)
+
+        # ---- per-mode counts
+        n_pred = np.bincount(pf[hard], minlength=B * M).reshape(B, M)
+        n_match = np.bincount(pf[k_idx], minlength=B * M).reshape(B, M)
+        n_det_m = np.broadcast_to(n_det[:, None], (B, M))
+
+        # ---- log-likelihood of the scan for every mode
+        if cfg.weight_model == "detection":
+            logdetS = np.log(np.linalg.det(S))
+            matched = np.zeros(len(pf), dtype=bool)
+            matched[k_idx] = True
+            ll_pair = np.where(matched, 0.0, np.log1p(-np.minimum(pd, 1 - 1e-12)))
+            lN = -0.5 * d2[k_idx, d_idx] - LOG_2PI - 0.5 * logdetS[k_idx]
+            # a matched detection is explained by the landmark or, if likelier, by clutter
+            ll_pair[k_idx] = np.maximum(np.log(np.maximum(pd[k_idx], 1e-300)) + lN,
+                                        np.log1p(-pd[k_idx]) + self.log_clutter)
+            ll = np.bincount(pf, weights=ll_pair, minlength=B * M).reshape(B, M)
+            ll += (n_det_m - n_match) * self.log_clutter
+        else:  # the paper's Eq. 4-5 on matched pairs (distance with R, as Eq. 5 writes it)
+            Rinv = np.linalg.inv(Rm[k_idx])
+            nuk = nu[k_idx, d_idx]
+            d2R = np.einsum("pa,pab,pb->p", nuk, Rinv, nuk)
+            ll = -0.5 * np.bincount(pf[k_idx], weights=d2R, minlength=B * M).reshape(B, M)
+
+        # ---- Alg. 3: divergence time beta and the negative-information factor gamma
+        diverged = (n_pred != n_det_m) | (n_pred != n_match)
+        alpha = np.maximum(1 + n_det_m - n_match, 1 + n_pred - n_match)
+        beta = np.where(diverged, beta + self.motion.dt, 0.0)
+        if cfg.weight_model == "paper":
+            ll = ll - np.where(diverged, alpha * beta * cfg.kappa, 0.0)
+
+        ll = np.where(alive, ll, -np.inf)
+        max_ll = ll.max(axis=1)
+        best_matches = np.where(alive, n_match, 0).max(axis=1)
+        inconsistent = (n_det >= 2) & (best_matches == 0)
+
+        # ---- EKF update of every mode with its matched pairs (stacked, Joseph form)
+        if len(k_idx):
+            means_f, covs_f = self._ekf_update(fm.copy(), fP.copy(), pf[k_idx], H[k_idx], Rm[k_idx],
+                                               nu[k_idx, d_idx])
+            means = means_f.reshape(B, M, 3)
+            covs = covs_f.reshape(B, M, 3, 3)
+
+        # ---- weights in log space, normalised per mixture; prune
+        log_w = np.where(alive, log_w + ll, -np.inf)
+        log_w = log_w - logsumexp(log_w, axis=1, keepdims=True)
+        alive = alive & self._survivors(log_w, alive)
+        log_w = np.where(alive, log_w, -np.inf)
+        log_w = log_w - logsumexp(log_w, axis=1, keepdims=True)
+        aux = {"n_pred": n_pred, "n_match": n_match, "inconsistent": inconsistent, "max_loglik": max_ll}
+        return means, covs, log_w, beta, alive, aux
+
+    def _survivors(self, log_w, alive):
+        """Prune w <= delta_w (paper). While the uniform weight 1/M is itself below delta_w
+        (thousands of initial modes), prune relative to the heaviest mode instead."""
+        n = alive.sum(axis=1, keepdims=True)
+        thr = np.where(n * self.cfg.delta_w < 1.0, np.log(self.cfg.delta_w),
+                       np.log(self.cfg.delta_w) + log_w.max(axis=1, keepdims=True))
+        return log_w > thr
+
+    def _assign(self, pf, gated, d2, D):
+        """Optimal one-to-one association per mode. Costs are block-diagonal by id, so where
+        every gated detection has one candidate and every prediction one gated detection the
+        gated pairs are the optimum; only modes with competing same-id pairs go to
+        linear_sum_assignment. Returns matched (pair index, detection index) arrays."""
+        k, d = np.nonzero(gated)
+        if len(k) == 0:
+            return k, d
+        per_k = np.bincount(k, minlength=gated.shape[0])
+        per_fd = np.bincount(pf[k] * D + d)
+        conflict = (per_k[k] > 1) | (per_fd[pf[k] * D + d] > 1)
+        if not conflict.any():
+            return k, d
+        bad_modes = np.unique(pf[k[conflict]])
+        ok = ~np.isin(pf[k], bad_modes)
+        ks, ds = [k[ok]], [d[ok]]
+        for f in bad_modes:  # rare: two same-id landmarks or detections in one view
+            rows = np.flatnonzero((pf == f) & gated.any(axis=1))
+            cols = np.flatnonzero(gated[rows].any(axis=0))
+            cost = np.where(gated[np.ix_(rows, cols)], d2[np.ix_(rows, cols)], 1e9)
+            r, c = linear_sum_assignment(cost)
+            good = cost[r, c] < 1e9
+            ks.append(rows[r[good]])
+            ds.append(cols[c[good]])
+        return np.concatenate(ks), np.concatenate(ds)
+
+    def _ekf_update(self, fm, fP, f_of_pair, H, R, nu):
+        """Stack each mode's matched pairs into one measurement and apply the EKF update with
+        the Joseph form P = (I - K H) P (I - K H)^T + K R K^T (keeps P symmetric PD where the
+        short form loses it to round-off)."""
+        order = np.argsort(f_of_pair, kind="stable")
+        f_sorted = f_of_pair[order]
+        modes, start, counts = np.unique(f_sorted, return_index=True, return_counts=True)
+        kmax = int(counts.max())
+        slot = np.arange(len(order)) - np.repeat(start, counts)
+        row = np.searchsorted(modes, f_sorted)
+        n = len(modes)
+        Hs = np.zeros((n, kmax, 2, 3))
+        Rs = np.zeros((n, kmax, kmax, 2, 2))
+        Rs[:, np.arange(kmax), np.arange(kmax)] = np.eye(2)  # unused slots: unit noise, zero H
+        nus = np.zeros((n, kmax, 2))
+        Hs[row, slot] = H[order]
+        Rs[row, slot, slot] = R[order]
+        nus[row, slot] = nu[order]
+        Hs = Hs.reshape(n, 2 * kmax, 3)
+        Rs = Rs.transpose(0, 1, 3, 2, 4).reshape(n, 2 * kmax, 2 * kmax)
+        nus = nus.reshape(n, 2 * kmax)
+        P = fP[modes]
+        S = Hs @ P @ np.swapaxes(Hs, 1, 2) + Rs
+        K = np.swapaxes(np.linalg.solve(S, Hs @ P), 1, 2)  # P H^T S^-1 (S, P symmetric)
+        mu = fm[modes] + np.einsum("nab,nb->na", K, nus)
+        mu[:, 2] = wrap_angle(mu[:, 2])
+        IKH = np.eye(3)[None] - K @ Hs
+        P = IKH @ P @ np.swapaxes(IKH, 1, 2) + K @ Rs @ np.swapaxes(K, 1, 2)
+        fm[modes] = mu
+        fP[modes] = 0.5 * (P + np.swapaxes(P, 1, 2))
+        return fm, fP
+
+
+def _ramp(margin, width):
+    """1 well inside the edge, 0.5 on it, 0 at ``width`` beyond it (a hard step if width = 0)."""
+    if width <= 0:
+        return (margin >= 0).astype(float)
+    return np.clip(0.5 + margin / (2.0 * width), 0.0, 1.0)

@@ -1,0 +1,220 @@
+"""Frozen dataclasses of every parameter, validated on construction.
+
+Each field is declared with its legal range; a bad value raises ConfigError naming the
+field, e.g. ``sensor.max_range must be > 0, got -1.0``. Degrees appear only at the file
+boundary (world loader); inside, everything is SI and radians.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+
+from .errors import ConfigError
+
+
+def _check(section: str, name: str, value, lo=None, hi=None, lo_open=False, hi_open=False, integer=False):
+    label = f"{section}.{name}"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{label} must be a number, got {value!r}")
+    if integer and int(value) != value:
+        raise ConfigError(f"{label} must be an integer, got {value!r}")
+    if not math.isfinite(value):
+        raise ConfigError(f"{label} must be finite, got {value!r}")
+    if lo is not None and (value <= lo if lo_open else value < lo):
+        raise ConfigError(f"{label} must be {'>' if lo_open else '>='} {lo}, got {value!r}")
+    if hi is not None and (value >= hi if hi_open else value > hi):
+        raise ConfigError(f"{label} must be {'<' if hi_open else '<='} {hi}, got {value!r}")
+
+
+class _Validated:
+    SECTION = ""
+    # name -> dict(lo=, hi=, lo_open=, hi_open=, integer=)
+    RANGES: dict = {}
+
+    def __post_init__(self):
+        for f in fields(self):
+            spec = self.RANGES.get(f.name)
+            if spec is not None:
+                _check(self.SECTION, f.name, getattr(self, f.name), **spec)
+        self._extra_checks()
+
+    def _extra_checks(self):
+        pass
+
+    def with_(self, **kw):
+        return replace(self, **kw)
+
+
+@dataclass(frozen=True)
+class SensorConfig(_Validated):
+    """Range-bearing-id landmark sensor (paper V-A). Defaults: the authors' values."""
+
+    max_range: float = 1.61  # m, inclusive
+    half_fov: float = math.radians(18.0)  # rad
+    range_std: float = 0.01  # sigma_b^r, m
+    range_std_growth: float = 0.05  # eta_r, std grows by this per metre of range
+    bearing_std: float = math.radians(1.0)  # sigma_b^theta, rad
+    bearing_std_growth: float = 0.0  # eta_theta, rad per metre of range
+
+    SECTION = "sensor"
+    RANGES = {
+        "max_range": dict(lo=0, lo_open=True),
+        "half_fov": dict(lo=0, hi=math.pi, lo_open=True),
+        "range_std": dict(lo=0, lo_open=True),
+        "range_std_growth": dict(lo=0),
+        "bearing_std": dict(lo=0, lo_open=True),
+        "bearing_std_growth": dict(lo=0),
+    }
+
+
+@dataclass(frozen=True)
+class MotionConfig(_Validated):
+    """Unicycle with velocity noise (paper V-A). Defaults: the authors' values."""
+
+    dt: float = 0.1  # s
+    max_speed: float = 0.5  # m/s
+    max_turn_rate: float = 0.6  # rad/s
+    speed_std: float = 0.005  # m/s at zero speed
+    speed_std_growth: float = 0.05  # per m/s of |v|
+    turn_rate_std: float = 0.015  # rad/s at zero turn rate
+    turn_rate_std_growth: float = 0.05  # per rad/s of |omega|
+
+    SECTION = "motion"
+    RANGES = {
+        "dt": dict(lo=0, hi=10, lo_open=True),
+        "max_speed": dict(lo=0, lo_open=True),
+        "max_turn_rate": dict(lo=0, lo_open=True),
+        "speed_std": dict(lo=0, lo_open=True),
+        "speed_std_growth": dict(lo=0),
+        "turn_rate_std": dict(lo=0, lo_open=True),
+        "turn_rate_std_growth": dict(lo=0),
+    }
+
+
+@dataclass(frozen=True)
+class TrackerConfig(_Validated):
+    """EKF multi-hypothesis tracker (paper V-B.4, Alg. 3) and its weight models.
+
+    weight_model: "detection" (default: probability of detection, clutter, normalised
+    Gaussian on S = H P H^T + R) or "paper" (Eq. 4-5 on matched pairs with Alg. 3's gamma).
+    """
+
+    weight_model: str = "detection"
+    delta_w: float = 0.01  # prune modes with weight <= delta_w (paper's table)
+    kappa: float = 1e-4  # Alg. 3: gamma = exp(-alpha * beta * kappa)
+    gate_prob: float = 0.999  # chi-square(2) gate on the association Mahalanobis distance
+    p_detect: float = 0.95  # probability a predicted-visible landmark is detected
+    clutter_rate: float = 0.02  # expected unexplained detections per step
+    edge_range: float = 0.06  # m: p_detect ramps down over +-edge_range at the range limit
+    edge_bearing: float = math.radians(2.0)  # rad: likewise at the field-of-view edge
+    merge_mahalanobis: float = 1.0  # merge two modes whose squared distance is below this
+    localized_weight: float = 0.99  # localized: one mode with weight >= this (paper)
+    max_modes: int = 50000
+
+    SECTION = "tracker"
+    RANGES = {
+        "delta_w": dict(lo=0, hi=1, hi_open=True),
+        "kappa": dict(lo=0),
+        "gate_prob": dict(lo=0, hi=1, lo_open=True, hi_open=True),
+        "p_detect": dict(lo=0, hi=1, lo_open=True, hi_open=True),
+        "clutter_rate": dict(lo=0, lo_open=True),
+        "edge_range": dict(lo=0),
+        "edge_bearing": dict(lo=0),
+        "merge_mahalanobis": dict(lo=0),
+        "localized_weight": dict(lo=0.5, hi=1, hi_open=True),
+        "max_modes": dict(lo=1, integer=True),
+    }
+
+    def _extra_checks(self):
+        if self.weight_model not in ("detection", "paper"):
+            raise ConfigError(f"tracker.weight_model must be 'detection' or 'paper', got {self.weight_model!r}")
+
+
+@dataclass(frozen=True)
+class InitConfig(_Validated):
+    """Global initialization (paper V-B, "To estimate b_0")."""
+
+    position_step: float = 0.05  # m between sampled positions
+    heading_count: int = 16  # sampled headings per position
+    position_std: float = 0.05  # m, initial std of each mode
+    heading_std: float = math.radians(12.0)  # rad
+    max_updates: int = 20  # stationary updates at most
+    stable_updates: int = 3  # stop when the mode count is unchanged this many updates
+    min_landmarks: int = 2  # turn in place until this many landmarks were seen (and modes few)
+    max_modes_to_plan: int = 12  # keep turning in place while more modes than this remain
+    max_turn_steps: int = 120  # at most this many in-place turning steps (two full turns)
+
+    SECTION = "init"
+    RANGES = {
+        "position_step": dict(lo=0, lo_open=True),
+        "heading_count": dict(lo=1, integer=True),
+        "position_std": dict(lo=0, lo_open=True),
+        "heading_std": dict(lo=0, lo_open=True),
+        "max_updates": dict(lo=1, integer=True),
+        "stable_updates": dict(lo=1, integer=True),
+        "min_landmarks": dict(lo=0, integer=True),
+        "max_modes_to_plan": dict(lo=1, integer=True),
+        "max_turn_steps": dict(lo=0, integer=True),
+    }
+
+
+@dataclass(frozen=True)
+class GraphConfig(_Validated):
+    """Uniqueness graph U_g (paper IV-A)."""
+
+    n_nodes: int = 4000
+    seed: int = 0  # node sampling is part of the offline map product, not of an episode
+
+    SECTION = "graph"
+    RANGES = {"n_nodes": dict(lo=2, integer=True), "seed": dict(lo=0, integer=True)}
+
+
+@dataclass(frozen=True)
+class PlannerConfig(_Validated):
+    """M3P online phase (paper IV-B, Alg. 1, Alg. 2) and the paper's table of parameters."""
+
+    neighbourhood_radius: float = 1.2  # R, m
+    c_fail: float = 1e6  # collision penalty c_fail / T
+    horizon: float = 60.0  # s, RHC horizon
+    rrt_iterations: int = 1500  # RRT* stops on this iteration count
+    rrt_wall_cap: float = 1.0  # s, safety cap only (runs repeat when it is not hit)
+    rrt_range: float = 0.3  # m, RRT* extension length
+    clearance_margin: float = 0.015  # m, planned paths keep radius + this from walls
+    lookahead: float = 0.15  # m, pure-pursuit look-ahead of the feedback controller
+    heading_gain: float = 1.5  # 1/s, turn rate per rad of heading error
+    collision_check_steps: int = 10  # replan when a mode is expected to collide within this
+    time_weight: float = 1e-3  # tie-break: gain minus this per expected second
+    max_targets_per_mode: int = 2  # candidates per mode (best targets by Alg. 2 + tie-breaks)
+    grid_resolution: float = 0.02  # m, clearance and line-of-sight grids
+
+    SECTION = "planner"
+    RANGES = {
+        "neighbourhood_radius": dict(lo=0, lo_open=True),
+        "c_fail": dict(lo=0),
+        "horizon": dict(lo=0, lo_open=True),
+        "rrt_iterations": dict(lo=1, integer=True),
+        "rrt_wall_cap": dict(lo=0, lo_open=True),
+        "rrt_range": dict(lo=0, lo_open=True),
+        "clearance_margin": dict(lo=0),
+        "lookahead": dict(lo=0, lo_open=True),
+        "heading_gain": dict(lo=0, lo_open=True),
+        "collision_check_steps": dict(lo=1, integer=True),
+        "time_weight": dict(lo=0),
+        "max_targets_per_mode": dict(lo=1, integer=True),
+        "grid_resolution": dict(lo=0.001, hi=0.2),
+    }
+
+
+@dataclass(frozen=True)
+class Config:
+    """All parameters of an episode except the world's own sensor and motion."""
+
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+    graph: GraphConfig = field(default_factory=GraphConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    max_time: float = 300.0  # s of simulated time
+
+    def __post_init__(self):
+        _check("episode", "max_time", self.max_time, lo=0, lo_open=True)

@@ -1,0 +1,133 @@
+"""The one home of angle math and planar geometry. Batch-first numpy arrays, SI units."""
+
+from __future__ import annotations
+
+import numpy as np
+
+TWO_PI = 2.0 * np.pi
+
+
+def wrap_angle(a):
+    """Wrap angles (any shape) to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % TWO_PI - np.pi
+
+
+def angle_diff(a, b):
+    """a - b wrapped to [-pi, pi): the only way m3p subtracts angles."""
+    return wrap_angle(np.asarray(a) - np.asarray(b))
+
+
+def pose_residual(a, b):
+    """a - b for poses (..., 3) with the heading wrapped."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    d = a - b
+    d[..., 2] = angle_diff(a[..., 2], b[..., 2])
+    return d
+
+
+def se2_compose(a, b):
+    """a (+) b: pose b expressed in the frame of pose a. Shapes broadcast over (..., 3)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    x = a[..., 0] + c * b[..., 0] - s * b[..., 1]
+    y = a[..., 1] + s * b[..., 0] + c * b[..., 1]
+    th = wrap_angle(a[..., 2] + b[..., 2])
+    return np.stack(np.broadcast_arrays(x, y, th), axis=-1)
+
+
+def se2_inverse(a):
+    """(-) a: the inverse pose, so that a (+) ((-) a) = identity."""
+    a = np.asarray(a, dtype=float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    x = -c * a[..., 0] - s * a[..., 1]
+    y = s * a[..., 0] - c * a[..., 1]
+    return np.stack([x, y, wrap_angle(-a[..., 2])], axis=-1)
+
+
+def se2_between(a, b):
+    """(-) a (+) b: the pose of b relative to a (the paper's mu_i (-) v)."""
+    return se2_compose(se2_inverse(a), b)
+
+
+def point_segment_distance(points, segments):
+    """Distances (N, K) from points (N, 2) to segments (K, 4) [x1, y1, x2, y2]."""
+    p = np.asarray(points, dtype=float)[:, None, :]
+    s = np.asarray(segments, dtype=float)
+    a = s[None, :, 0:2]
+    d = s[None, :, 2:4] - a
+    dd = np.einsum("nkd,nkd->nk", d, d)
+    t = np.einsum("nkd,nkd->nk", p - a, d) / np.where(dd > 0, dd, 1.0)
+    t = np.clip(t, 0.0, 1.0)
+    proj = a + t[..., None] * d
+    return np.linalg.norm(p - proj, axis=-1)
+
+
+def segments_cross(p0, p1, segments, end_eps=1e-9):
+    """Whether each ray segment p0[n] -> p1[n] crosses any wall segment.
+
+    p0, p1: (N, 2); segments (K, 4). Returns (N,) bool. Touching the far end p1 (within
+    ``end_eps`` of the ray's length) does not count, so a landmark mounted on a wall face is
+    not hidden by that very wall.
+    """
+    p0 = np.asarray(p0, dtype=float)
+    p1 = np.asarray(p1, dtype=float)
+    out = np.zeros(p0.shape[0], dtype=bool)
+    if len(segments) == 0 or p0.shape[0] == 0:
+        return out
+    s = np.asarray(segments, dtype=float)
+    r = (p1 - p0)[:, None, :]  # (N, 1, 2)
+    q = s[None, :, 0:2]
+    sv = s[None, :, 2:4] - q  # (1, K, 2)
+    qp = q - p0[:, None, :]  # (N, K, 2)
+    denom = r[..., 0] * sv[..., 1] - r[..., 1] * sv[..., 0]
+    parallel = np.abs(denom) < 1e-14
+    denom = np.where(parallel, 1.0, denom)
+    t = (qp[..., 0] * sv[..., 1] - qp[..., 1] * sv[..., 0]) / denom
+    u = (qp[..., 0] * r[..., 1] - qp[..., 1] * r[..., 0]) / denom
+    hit = (~parallel) & (t >= 0.0) & (t < 1.0 - end_eps) & (u >= 0.0) & (u <= 1.0)
+    return hit.any(axis=1)
+
+
+def polygon_edges(polygon):
+    """Closed polygon (P, 2) -> its edges (P, 4)."""
+    p = np.asarray(polygon, dtype=float)
+    return np.concatenate([p, np.roll(p, -1, axis=0)], axis=1)
+
+
+def points_in_polygon(points, polygon):
+    """Even-odd rule: (N,) bool, True where a point lies inside the polygon (P, 2)."""
+    pts = np.asarray(points, dtype=float)
+    poly = np.asarray(polygon, dtype=float)
+    x, y = pts[:, 0:1], pts[:, 1:2]
+    x1, y1 = poly[:, 0][None, :], poly[:, 1][None, :]
+    x2, y2 = np.roll(poly[:, 0], -1)[None, :], np.roll(poly[:, 1], -1)[None, :]
+    cond = (y1 > y) != (y2 > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xint = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
+    inside = cond & (x < xint)
+    return (inside.sum(axis=1) % 2) == 1
+
+
+def segments_intersect_proper(segments):
+    """For a polygon's edges (P, 4): True if any two non-adjacent edges intersect."""
+    e = np.asarray(segments, dtype=float)
+    n = len(e)
+    for i in range(n):
+        for j in range(i + 1, n):
+            if j == i + 1 or (i == 0 and j == n - 1):
+                continue
+            if _seg_seg(e[i], e[j]):
+                return True
+    return False
+
+
+def _seg_seg(a, b):
+    def orient(p, q, r):
+        return np.sign((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+
+    p1, p2, p3, p4 = a[:2], a[2:], b[:2], b[2:]
+    d1, d2 = orient(p3, p4, p1), orient(p3, p4, p2)
+    d3, d4 = orient(p1, p2, p3), orient(p1, p2, p4)
+    return d1 * d2 < 0 and d3 * d4 < 0

@@ -1,0 +1,83 @@
+"""Unicycle motion model, paper Eq. (unicycle-motion-model).
+
+x_{k+1} = f(x_k, u_k, w_k) = [x + (V + n_v) dt cos(theta), y + (V + n_v) dt sin(theta),
+theta + (omega + n_omega) dt], with n_v ~ N(0, (speed_std + speed_std_growth |V|)^2) and
+n_omega ~ N(0, (turn_rate_std + turn_rate_std_growth |omega|)^2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..config import MotionConfig
+from ..geometry import wrap_angle
+
+
+class UnicycleModel:
+    """Batch-first: poses (..., 3), controls (..., 2) [V m/s, omega rad/s], noise (..., 2)."""
+
+    def __init__(self, cfg: MotionConfig, noise_scale: float = 1.0):
+        self.cfg = cfg
+        self.dt = cfg.dt
+        self.noise_scale = float(noise_scale)
+
+    def f(self, x, u, w=None):
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        v = u[..., 0] if w is None else u[..., 0] + np.asarray(w)[..., 0]
+        om = u[..., 1] if w is None else u[..., 1] + np.asarray(w)[..., 1]
+        th = x[..., 2]
+        out = np.empty(np.broadcast_shapes(x.shape, u.shape[:-1] + (3,)))
+        out[..., 0] = x[..., 0] + v * self.dt * np.cos(th)
+        out[..., 1] = x[..., 1] + v * self.dt * np.sin(th)
+        out[..., 2] = wrap_angle(th + om * self.dt)
+        return out
+
+    def df_dx(self, x, u):
+        """Jacobian (..., 3, 3) of f with respect to the state, at zero noise."""
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        F = np.zeros(shape + (3, 3))
+        F[..., 0, 0] = F[..., 1, 1] = F[..., 2, 2] = 1.0
+        F[..., 0, 2] = -u[..., 0] * self.dt * np.sin(x[..., 2])
+        F[..., 1, 2] = u[..., 0] * self.dt * np.cos(x[..., 2])
+        return F
+
+    def df_dw(self, x, u):
+        """Jacobian (..., 3, 2) of f with respect to the noise (n_v, n_omega)."""
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        G = np.zeros(shape + (3, 2))
+        G[..., 0, 0] = self.dt * np.cos(x[..., 2])
+        G[..., 1, 0] = self.dt * np.sin(x[..., 2])
+        G[..., 2, 1] = self.dt
+        return G
+
+    def noise_std(self, u):
+        """(..., 2) standard deviations of (n_v, n_omega) for controls u."""
+        u = np.asarray(u, dtype=float)
+        c = self.cfg
+        return np.stack([c.speed_std + c.speed_std_growth * np.abs(u[..., 0]),
+                         c.turn_rate_std + c.turn_rate_std_growth * np.abs(u[..., 1])], axis=-1)
+
+    def Q(self, u):
+        """(..., 2, 2) process noise covariance Q_k of the model (what the filter assumes)."""
+        s = self.noise_std(u)
+        Q = np.zeros(s.shape[:-1] + (2, 2))
+        Q[..., 0, 0] = s[..., 0] ** 2
+        Q[..., 1, 1] = s[..., 1] ** 2
+        return Q
+
+    def sample(self, x, u, *, rng: np.random.Generator):
+        """One noisy step of the true robot (noise scaled by ``noise_scale``)."""
+        std = self.noise_std(u) * self.noise_scale
+        w = rng.standard_normal(std.shape) * std
+        return self.f(x, u, w)
+
+    def clip_controls(self, u):
+        u = np.asarray(u, dtype=float).copy()
+        u[..., 0] = np.clip(u[..., 0], -self.cfg.max_speed, self.cfg.max_speed)
+        u[..., 1] = np.clip(u[..., 1], -self.cfg.max_turn_rate, self.cfg.max_turn_rate)
+        return u

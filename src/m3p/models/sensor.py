@@ -1,0 +1,272 @@
+"""Landmark sensor: range, bearing and id of every visible landmark (paper V-A).
+
+Visible means range <= max_range, |bearing| <= half_fov and the segment from the robot to the
+landmark crosses no wall or obstacle edge (a landmark mounted on a wall face is seen from its
+own side only). The simulator, the tracker and the planner all call :meth:`visible`.
+Noise: R = diag((eta_r d + sigma_r)^2, (eta_theta d + sigma_theta)^2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..cache import cache_key, load_or_build
+from ..geometry import angle_diff, point_segment_distance, wrap_angle
+
+
+@dataclass(frozen=True)
+class Detections:
+    """One scan: ids (D,) int, z (D, 2) [range m, bearing rad]."""
+
+    ids: np.ndarray
+    z: np.ndarray
+
+    @staticmethod
+    def empty():
+        return Detections(np.zeros(0, dtype=np.int64), np.zeros((0, 2)))
+
+    def __len__(self):
+        return len(self.ids)
+
+
+def pad_detections(scans, width: int | None = None):
+    """List of Detections -> (ids (B, D) with -1 padding, z (B, D, 2))."""
+    width = max([len(s) for s in scans] + [0]) if width is None else width
+    ids = np.full((len(scans), width), -1, dtype=np.int64)
+    z = np.zeros((len(scans), width, 2))
+    for b, s in enumerate(scans):
+        ids[b, :len(s)] = s.ids
+        z[b, :len(s)] = s.z
+    return ids, z
+
+
+class LandmarkSensor:
+    def __init__(self, world, noise_scale: float = 1.0):
+        self.world = world
+        self.cfg = world.sensor
+        self.noise_scale = float(noise_scale)
+        self.lm_xy = np.asarray(world.landmark_xy, dtype=float)
+        self.lm_ids = np.asarray(world.landmark_ids, dtype=np.int64)
+        self._build_occluder_index()
+
+    # ------------------------------------------------------------ precompute
+    def _build_occluder_index(self, margin: float = 0.3):
+        """Static precompute of occlusion.
+
+        Rays are at most max_range (+ margin, for the tracker's soft edge) long, so only edges
+        within that distance of a landmark can hide it: padded (L, Kmax) into ``_segs``, whose
+        last entry is a degenerate segment that never intersects anything.
+
+        On top, a polar map per landmark: ``n_bins`` directions around it, and for each bin the
+        least and greatest free distance (ray cast at the bin's two edges and centre). A pose
+        closer than the least is visible, farther than the greatest is occluded; only the rare
+        pairs in between (near a wall's end) take the exact segment test. Cached on disk.
+        """
+        occ = self.world.occluders
+        L = len(self.lm_xy)
+        self._reach = self.cfg.max_range + margin
+        dummy = np.array([[1e9, 1e9, 1e9, 1e9]])
+        self._segs = np.concatenate([occ, dummy], axis=0)
+        if L == 0 or len(occ) == 0:
+            self._occ_idx = np.full((L, 1), len(occ), dtype=np.int64)
+            self._tmin = self._tmax = None
+            return
+        near = point_segment_distance(self.lm_xy, occ) <= self._reach  # (L, K)
+        kmax = max(1, int(near.sum(axis=1).max()))
+        idx = np.full((L, kmax), len(occ), dtype=np.int64)
+        for l in range(L):  # one-off, at construction
+            k = np.flatnonzero(near[l])
+            idx[l, :len(k)] = k
+        self._occ_idx = idx
+        key = cache_key("polar-v1", self.world.content_hash(), self._reach, self.N_BINS)
+        data = load_or_build("visibility", key, self._build_polar)
+        self._tmin, self._tmax = data["tmin"], data["tmax"]
+
+    N_BINS = 2048
+
+    def _build_polar(self):
+        nb = self.N_BINS
+        phi = -np.pi + np.arange(2 * nb + 1) * (np.pi / nb)  # edges and centres, interleaved
+        dirs = np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+        L = len(self.lm_xy)
+        t = np.empty((L, len(phi)))
+        for l in range(L):  # one-off precompute, vectorised over rays and edges
+            t[l] = _ray_cast(self.lm_xy[l], dirs, self._segs[self._occ_idx[l]], self._reach)
+        a, c, b = t[:, 0:-1:2], t[:, 1::2], t[:, 2::2]
+        tmin = np.minimum(np.minimum(a, b), c)
+        tmax = np.maximum(np.maximum(a, b), c)
+        return {"tmin": tmin.astype(np.float32), "tmax": tmax.astype(np.float32)}
+
+    # ------------------------------------------------------------ the model
+    def h(self, x, lm_xy):
+        """Noise-free observation (..., 2) of landmarks lm_xy (..., 2) from poses x (..., 3)."""
+        x = np.asarray(x, dtype=float)
+        d = np.asarray(lm_xy, dtype=float) - x[..., :2]
+        r = np.hypot(d[..., 0], d[..., 1])
+        b = wrap_angle(np.arctan2(d[..., 1], d[..., 0]) - x[..., 2])
+        return np.stack([r, b], axis=-1)
+
+    def dh_dx(self, x, lm_xy):
+        """Jacobian (..., 2, 3) of h with respect to the pose."""
+        x = np.asarray(x, dtype=float)
+        d = np.asarray(lm_xy, dtype=float) - x[..., :2]
+        r2 = np.maximum(d[..., 0] ** 2 + d[..., 1] ** 2, 1e-12)
+        r = np.sqrt(r2)
+        H = np.zeros(d.shape[:-1] + (2, 3))
+        H[..., 0, 0] = -d[..., 0] / r
+        H[..., 0, 1] = -d[..., 1] / r
+        H[..., 1, 0] = d[..., 1] / r2
+        H[..., 1, 1] = -d[..., 0] / r2
+        H[..., 1, 2] = -1.0
+        return H
+
+    def noise_std(self, r):
+        """(..., 2) std of (range, bearing) at range r."""
+        r = np.asarray(r, dtype=float)
+        c = self.cfg
+        return np.stack([c.range_std_growth * r + c.range_std, c.bearing_std_growth * r + c.bearing_std], axis=-1)
+
+    def R(self, r):
+        """(..., 2, 2) measurement noise covariance at range r."""
+        s = self.noise_std(r)
+        R = np.zeros(s.shape[:-1] + (2, 2))
+        R[..., 0, 0] = s[..., 0] ** 2
+        R[..., 1, 1] = s[..., 1] ** 2
+        return R
+
+    # ------------------------------------------------------------ visibility
+    def visible(self, poses, range_margin: float = 0.0, bearing_margin: float = 0.0, chunk: int = 4096):
+        """All (pose, landmark) pairs that are visible.
+
+        poses (N, 3). Returns (pose_idx (P,), lm_idx (P,), z (P, 2)) with z the noise-free
+        [range, bearing]. The margins widen the range and field of view (the tracker uses them
+        for its soft detection edge); occlusion is exact.
+        """
+        poses = np.atleast_2d(np.asarray(poses, dtype=float))
+        out_n, out_l, out_z = [], [], []
+        rmax = self.cfg.max_range + range_margin
+        fov = self.cfg.half_fov + bearing_margin
+        if len(self.lm_xy) == 0:
+            e = np.zeros(0, dtype=np.int64)
+            return e, e.copy(), np.zeros((0, 2))
+        for s in range(0, len(poses), chunk):
+            p = poses[s:s + chunk]
+            dx = self.lm_xy[None, :, 0] - p[:, None, 0]
+            dy = self.lm_xy[None, :, 1] - p[:, None, 1]
+            r2 = dx * dx + dy * dy
+            n, l = np.nonzero(r2 <= rmax * rmax)
+            b = wrap_angle(np.arctan2(dy[n, l], dx[n, l]) - p[n, 2])
+            keep = np.abs(b) <= fov
+            n, l, b = n[keep], l[keep], b[keep]
+            r = np.sqrt(r2[n, l])
+            clear = ~self._occluded(p[n, :2], l)
+            out_n.append(n[clear] + s)
+            out_l.append(l[clear])
+            out_z.append(np.stack([r[clear], b[clear]], axis=-1))
+        return np.concatenate(out_n), np.concatenate(out_l), np.concatenate(out_z)
+
+    def _occluded(self, p0, lm_idx):
+        """(P,) whether the ray p0[k] -> landmark lm_idx[k] crosses an occluding edge."""
+        if len(lm_idx) == 0:
+            return np.zeros(0, dtype=bool)
+        if self._tmin is None:
+            return self._occluded_exact(p0, lm_idx)
+        d = p0 - self.lm_xy[lm_idx]
+        dist = np.hypot(d[:, 0], d[:, 1])
+        k = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) * (self.N_BINS / (2 * np.pi))).astype(np.int64)
+        k = np.clip(k, 0, self.N_BINS - 1)
+        lo = self._tmin[lm_idx, k]
+        hi = self._tmax[lm_idx, k]
+        out = dist > hi
+        unsure = np.flatnonzero((dist >= lo - 1e-6) & (dist <= hi + 1e-6))
+        if len(unsure):
+            out[unsure] = self._occluded_exact(p0[unsure], lm_idx[unsure])
+        return out
+
+    def _occluded_exact(self, p0, lm_idx):
+        segs = self._segs[self._occ_idx[lm_idx]]  # (P, Kmax, 4)
+        p1 = self.lm_xy[lm_idx]
+        r = (p1 - p0)[:, None, :]
+        q = segs[..., 0:2]
+        sv = segs[..., 2:4] - q
+        qp = q - p0[:, None, :]
+        denom = r[..., 0] * sv[..., 1] - r[..., 1] * sv[..., 0]
+        parallel = np.abs(denom) < 1e-14
+        denom = np.where(parallel, 1.0, denom)
+        t = (qp[..., 0] * sv[..., 1] - qp[..., 1] * sv[..., 0]) / denom
+        u = (qp[..., 0] * r[..., 1] - qp[..., 1] * r[..., 0]) / denom
+        hit = (~parallel) & (t >= 0.0) & (t < 1.0 - 1e-9) & (u >= 0.0) & (u <= 1.0)
+        return hit.any(axis=1)
+
+    def observe(self, pose) -> Detections:
+        """Noise-free scan from one pose (the most likely observation)."""
+        n, l, z = self.visible(np.asarray(pose, dtype=float)[None])
+        return Detections(self.lm_ids[l], z)
+
+    def observe_batch(self, poses):
+        """Noise-free scans of many poses, padded: (ids (N, D) -1 padded, z (N, D, 2))."""
+        N = len(poses)
+        n, l, z = self.visible(poses)
+        counts = np.bincount(n, minlength=N)
+        D = int(counts.max()) if N and len(n) else 0
+        ids = np.full((N, D), -1, dtype=np.int64)
+        zz = np.zeros((N, D, 2))
+        if len(n):
+            slot = np.arange(len(n)) - np.repeat(np.cumsum(counts) - counts, counts)
+            ids[n, slot] = self.lm_ids[l]
+            zz[n, slot] = z
+        return ids, zz
+
+    def sample(self, pose, *, rng: np.random.Generator, p_miss: float = 0.0,
+               false_positive_rate: float = 0.0) -> Detections:
+        """A noisy scan of the true robot: visible landmarks with noise (scaled by noise_scale),
+        each missed with probability p_miss, plus Poisson(false_positive_rate) spurious ids at
+        uniform range and bearing inside the field of view (ids from the map or absent from it)."""
+        n, l, z = self.visible(np.asarray(pose, dtype=float)[None])
+        std = self.noise_std(z[:, 0]) * self.noise_scale
+        noise = rng.standard_normal(z.shape) * std
+        zn = z + noise
+        zn[:, 1] = wrap_angle(zn[:, 1])
+        zn[:, 0] = np.maximum(zn[:, 0], 1e-3)
+        ids = self.lm_ids[l]
+        if p_miss > 0:
+            keep = rng.random(len(ids)) >= p_miss
+            ids, zn = ids[keep], zn[keep]
+        if false_positive_rate > 0:
+            k = rng.poisson(false_positive_rate)
+            if k:
+                present = np.unique(self.lm_ids) if len(self.lm_ids) else np.zeros(1, dtype=np.int64)
+                absent = int(self.lm_ids.max(initial=0)) + 1000
+                from_map = rng.random(k) < 0.5
+                fid = np.where(from_map, rng.choice(present, k), absent + rng.integers(0, 100, k))
+                fz = np.column_stack([rng.uniform(0.1, self.cfg.max_range, k),
+                                      rng.uniform(-self.cfg.half_fov, self.cfg.half_fov, k)])
+                ids = np.concatenate([ids, fid.astype(np.int64)])
+                zn = np.concatenate([zn, fz])
+        return Detections(ids.astype(np.int64), zn)
+
+
+def innovation(z, zhat):
+    """z - zhat for (..., 2) [range, bearing], bearing wrapped."""
+    d = np.asarray(z, dtype=float) - zhat
+    d[..., 1] = angle_diff(np.asarray(z)[..., 1], np.asarray(zhat)[..., 1])
+    return d
+
+
+def _ray_cast(origin, dirs, segs, reach):
+    """Free distance (R,) from origin along unit directions dirs (R, 2) to the first segment of
+    segs (K, 4), capped at reach. Hits within 1e-9 m of the origin (a landmark on a wall) do not
+    count."""
+    q = segs[None, :, 0:2] - origin[None, None, :]
+    sv = segs[None, :, 2:4] - segs[None, :, 0:2]
+    r = dirs[:, None, :]
+    denom = r[..., 0] * sv[..., 1] - r[..., 1] * sv[..., 0]
+    parallel = np.abs(denom) < 1e-14
+    denom = np.where(parallel, 1.0, denom)
+    t = (q[..., 0] * sv[..., 1] - q[..., 1] * sv[..., 0]) / denom
+    u = (q[..., 0] * r[..., 1] - q[..., 1] * r[..., 0]) / denom
+    hit = (~parallel) & (t > 1e-9) & (u >= 0.0) & (u <= 1.0)
+    t = np.where(hit, t, np.inf).min(axis=1)
+    return np.minimum(t, reach)

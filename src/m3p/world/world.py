@@ -1,0 +1,117 @@
+"""The World: static geometry and landmarks, with collision and clearance queries."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import MotionConfig, SensorConfig
+from ..geometry import point_segment_distance, points_in_polygon, polygon_edges
+
+
+@dataclass(frozen=True, eq=False)
+class World:
+    """A planar map.
+
+    bounds: (4,) [xmin, ymin, xmax, ymax], m; the region the robot centre may occupy
+        (shrunk by the robot radius).
+    walls: (K, 4) thin wall segments [x1, y1, x2, y2].
+    obstacles: tuple of (P, 2) solid polygons.
+    landmark_ids: (L,) int appearance signatures (may repeat); landmark_xy: (L, 2).
+    """
+
+    bounds: np.ndarray
+    walls: np.ndarray
+    obstacles: tuple
+    landmark_ids: np.ndarray
+    landmark_xy: np.ndarray
+    robot_radius: float = 0.08
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    start_pose: np.ndarray | None = None
+    name: str = "world"
+    source: str = "<memory>"
+
+    def __post_init__(self):
+        edges = [np.asarray(self.walls, dtype=float).reshape(-1, 4)]
+        edges += [polygon_edges(p) for p in self.obstacles]
+        object.__setattr__(self, "occluders", np.concatenate(edges, axis=0))
+        b = self.bounds
+        box = np.array([[b[0], b[1], b[2], b[1]], [b[2], b[1], b[2], b[3]],
+                        [b[2], b[3], b[0], b[3]], [b[0], b[3], b[0], b[1]]], dtype=float)
+        object.__setattr__(self, "colliders", np.concatenate([self.occluders, box], axis=0))
+        object.__setattr__(self, "_grid_cache", {})
+
+    # ----------------------------------------------------------------- identity
+    def content_hash(self) -> str:
+        """A hash of everything that changes what the robot sees or where it may go."""
+        h = hashlib.sha256()
+        for arr in (self.bounds, self.walls, self.landmark_ids, self.landmark_xy):
+            a = np.ascontiguousarray(arr)
+            h.update(str(a.dtype).encode() + str(a.shape).encode() + a.tobytes())
+        for p in self.obstacles:
+            h.update(np.ascontiguousarray(p, dtype=float).tobytes())
+        h.update(json.dumps([self.robot_radius, repr(self.sensor), repr(self.motion)]).encode())
+        return h.hexdigest()[:16]
+
+    @property
+    def unique_ids(self) -> np.ndarray:
+        ids, counts = np.unique(self.landmark_ids, return_counts=True)
+        return ids[counts == 1]
+
+    # ---------------------------------------------------------------- geometry
+    def clearance(self, points) -> np.ndarray:
+        """Exact distance (N,) from each point to the nearest wall, obstacle edge or bound;
+        negative inside a solid obstacle or outside the bounds."""
+        pts = np.atleast_2d(np.asarray(points, dtype=float))[:, :2]
+        d = point_segment_distance(pts, self.colliders).min(axis=1)
+        b = self.bounds
+        outside = (pts[:, 0] < b[0]) | (pts[:, 0] > b[2]) | (pts[:, 1] < b[1]) | (pts[:, 1] > b[3])
+        for poly in self.obstacles:
+            outside |= points_in_polygon(pts, poly)
+        return np.where(outside, -d, d)
+
+    def in_collision(self, points, margin: float = 0.0) -> np.ndarray:
+        """(N,) True where a robot disc of radius ``robot_radius + margin`` touches anything."""
+        return self.clearance(points) < self.robot_radius + margin
+
+    def clearance_grid(self, resolution: float):
+        """Exact clearance at the centres of a grid of cells (cached): (grid (nx, ny), origin, res)."""
+        key = round(float(resolution), 6)
+        if key not in self._grid_cache:
+            b = self.bounds
+            nx = int(np.ceil((b[2] - b[0]) / resolution))
+            ny = int(np.ceil((b[3] - b[1]) / resolution))
+            xs = b[0] + (np.arange(nx) + 0.5) * resolution
+            ys = b[1] + (np.arange(ny) + 0.5) * resolution
+            gx, gy = np.meshgrid(xs, ys, indexing="ij")
+            pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
+            out = np.empty(len(pts))
+            for s in range(0, len(pts), 20000):
+                out[s:s + 20000] = self.clearance(pts[s:s + 20000])
+            self._grid_cache[key] = out.reshape(nx, ny)
+        return self._grid_cache[key], self.bounds[:2].copy(), float(resolution)
+
+    def free_mask_grid(self, resolution: float, margin: float = 0.0):
+        """Conservative free-space grid: True where every point of the cell is collision free."""
+        grid, origin, res = self.clearance_grid(resolution)
+        half_diag = res * np.sqrt(0.5)
+        return grid - half_diag >= self.robot_radius + margin, origin, res
+
+    def sample_free(self, n: int, *, rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
+        """n poses (n, 3) uniform over collision-free positions and headings."""
+        b = self.bounds
+        out = np.empty((0, 2))
+        tries = 0
+        while len(out) < n:
+            tries += 1
+            if tries > 200:
+                raise ValueError("could not sample free space: is the world blocked?")
+            m = max(2 * (n - len(out)), 256)
+            p = np.column_stack([rng.uniform(b[0], b[2], m), rng.uniform(b[1], b[3], m)])
+            out = np.concatenate([out, p[~self.in_collision(p, margin)]])
+        th = rng.uniform(-np.pi, np.pi, n)
+        return np.column_stack([out[:n], th])
