@@ -133,13 +133,13 @@ class MultiHypothesisTracker:
             # a matched detection is explained by the landmark or, if likelier, by clutter
             ll_pair[k_idx] = np.maximum(np.log(np.maximum(pd[k_idx], 1e-300)) + lN,
                                         np.log1p(-pd[k_idx]) + self.log_clutter)
-            ll = np.bincount(pf, weights=ll_pair, minlength=B * M).reshape(B, M)
+            ll = np.bincount(pf, weights=ll_pair, minlength=B * M).reshape(B, M).astype(float)
             ll += (n_det_m - n_match) * self.log_clutter
         else:  # the paper's Eq. 4-5 on matched pairs (distance with R, as Eq. 5 writes it)
             Rinv = np.linalg.inv(Rm[k_idx])
             nuk = nu[k_idx, d_idx]
             d2R = np.einsum("pa,pab,pb->p", nuk, Rinv, nuk)
-            ll = -0.5 * np.bincount(pf[k_idx], weights=d2R, minlength=B * M).reshape(B, M)
+            ll = -0.5 * np.bincount(pf[k_idx], weights=d2R, minlength=B * M).reshape(B, M).astype(float)
 
         # ---- Alg. 3: divergence time beta and the negative-information factor gamma
         diverged = (n_pred != n_det_m) | (n_pred != n_match)

@@ -1,0 +1,78 @@
+"""Expected information gain of candidate policies (paper IV-B.3).
+
+For every candidate pi_c and every mode j taken as the truth, simulate the most likely belief
+trajectory (noise-free motion and observations) with the tracker's own step function: the
+truth starts at mu_j, the controller drives with the estimate of the candidate's own mode, and
+every step the whole mixture is predicted and updated with the truth's noise-free scan. Count
+the modes removed; subtract c_fail / T if the truth would collide at step T; weight by w_j.
+All C x M rollouts advance together as one batch of B = C * M mixtures of M modes: the
+O(M^3 L) cost of the paper runs as array operations, one Python iteration per time step.
+
+A rollout ends when its policy is done, when the candidate's own mode is removed (the executor
+would replan there), when one mode is left, at a collision, or at the horizon.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Evaluation:
+    score: np.ndarray  # (C,) expected gain (minus collision penalty and time tie-break)
+    gain: np.ndarray  # (C,) expected number of modes removed
+    collision_prob: np.ndarray  # (C,) weight of hypotheses under which the robot collides
+    expected_time: np.ndarray  # (C,) s, expected rollout duration
+    removed: np.ndarray  # (C, M) modes removed with truth j
+    steps: int  # time steps simulated
+
+
+def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, world, *,
+                        horizon_steps: int, c_fail: float, time_weight: float) -> Evaluation:
+    """cand_modes (C,) mode index of each candidate; paths a PathSet with C rows."""
+    M = len(belief)
+    C = len(cand_modes)
+    B = C * M
+    dt = tracker.motion.dt
+    cand_of = np.repeat(np.arange(C), M)  # rollout b = (candidate c, truth j)
+    truth_of = np.tile(np.arange(M), C)
+    own = np.asarray(cand_modes)[cand_of]
+    means = np.broadcast_to(belief.means, (B, M, 3)).copy()
+    covs = np.broadcast_to(belief.covs, (B, M, 3, 3)).copy()
+    log_w = np.broadcast_to(belief.log_weights, (B, M)).copy()
+    beta = np.broadcast_to(belief.beta, (B, M)).copy()
+    alive = np.ones((B, M), dtype=bool)
+    truth = belief.means[truth_of].copy()
+    progress = np.zeros(B)
+    active = np.ones(B, dtype=bool)
+    collided_at = np.zeros(B)  # step of collision, 0 = none
+    steps_used = np.zeros(B)
+    rp = paths.take(cand_of)
+    r = world.robot_radius
+    t = 0
+    for t in range(1, horizon_steps + 1):
+        a = np.flatnonzero(active)
+        if len(a) == 0:
+            break
+        est = means[a, own[a]]
+        u, progress[a], done = controller.control(est, rp.take(a), progress[a])
+        truth[a] = tracker.motion.f(truth[a], u)
+        hit = world.clearance(truth[a]) < r
+        collided_at[a[hit]] = t
+        ids, z = sensor.observe_batch(truth[a])
+        m, P, lw, bt, al, _ = tracker.step_batch(means[a], covs[a], log_w[a], beta[a], alive[a], u, ids, z)
+        means[a], covs[a], log_w[a], beta[a], alive[a] = m, P, lw, bt, al
+        steps_used[a] = t
+        finished = done | hit | ~al[np.arange(len(a)), own[a]] | (al.sum(axis=1) <= 1)
+        active[a[finished]] = False
+    removed = (M - alive.sum(axis=1)).reshape(C, M).astype(float)
+    w = belief.weights
+    penalty = np.where(collided_at > 0, c_fail / np.maximum(collided_at, 1), 0.0).reshape(C, M)
+    gain = removed @ w
+    exp_time = (steps_used.reshape(C, M) * dt) @ w
+    score = (removed - penalty) @ w - time_weight * exp_time
+    coll = (collided_at.reshape(C, M) > 0) @ w
+    return Evaluation(score=score, gain=gain, collision_prob=coll, expected_time=exp_time,
+                      removed=removed, steps=t)

@@ -1,0 +1,225 @@
+"""Collision-free paths in the plane: RRT* through OMPL's Python bindings (the only module that
+imports OMPL), and a grid-search planner behind the same interface.
+
+RRT* stops on an iteration count (a termination callable), with a wall-clock cap only as a
+safety net, so runs repeat. OMPL hands out seeds to every new sampler from one process-wide
+generator; resetting it (RNG.setSeed) before each call from the episode's planner stream makes a
+call's result depend on its inputs and seed only, whatever ran before it in the process.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..errors import PlanningError
+
+_ompl = None
+
+
+def _load_ompl():
+    global _ompl
+    if _ompl is None:
+        from ompl import base as ob, geometric as og, util as ou
+
+        ou.setLogLevel(ou.LogLevel.LOG_NONE)  # reseeding after the first RNG logs an error
+        _ompl = (ob, og, ou)
+    return _ompl
+
+
+class FreeGrid:
+    """Conservative occupancy for planning: a cell is free when every point of it keeps
+    robot_radius + margin from everything (exact clearance at its centre minus half a diagonal)."""
+
+    def __init__(self, world, resolution: float, margin: float):
+        mask, origin, res = world.free_mask_grid(resolution, margin)
+        self.mask = mask
+        self.origin = origin
+        self.res = res
+        self.nx, self.ny = mask.shape
+        self._flat = mask.ravel().tolist()  # pure-Python lookups in OMPL's callback
+
+    def is_free(self, x: float, y: float) -> bool:
+        ix = int((x - self.origin[0]) / self.res)
+        iy = int((y - self.origin[1]) / self.res)
+        if ix < 0 or iy < 0 or ix >= self.nx or iy >= self.ny:
+            return False
+        return self._flat[ix * self.ny + iy]
+
+    def free_many(self, xy) -> np.ndarray:
+        xy = np.atleast_2d(xy)
+        ix = np.floor((xy[:, 0] - self.origin[0]) / self.res).astype(np.int64)
+        iy = np.floor((xy[:, 1] - self.origin[1]) / self.res).astype(np.int64)
+        ok = (ix >= 0) & (iy >= 0) & (ix < self.nx) & (iy < self.ny)
+        out = np.zeros(len(xy), dtype=bool)
+        out[ok] = self.mask[ix[ok], iy[ok]]
+        return out
+
+    def nearest_free(self, xy, max_dist: float = 0.3):
+        """The centre of the nearest free cell within max_dist of xy, or None."""
+        ix = int((xy[0] - self.origin[0]) / self.res)
+        iy = int((xy[1] - self.origin[1]) / self.res)
+        k = int(max_dist / self.res) + 1
+        x0, x1 = max(ix - k, 0), min(ix + k + 1, self.nx)
+        y0, y1 = max(iy - k, 0), min(iy + k + 1, self.ny)
+        sub = self.mask[x0:x1, y0:y1]
+        if not sub.any():
+            return None
+        gi, gj = np.nonzero(sub)
+        cx = self.origin[0] + (gi + x0 + 0.5) * self.res
+        cy = self.origin[1] + (gj + y0 + 0.5) * self.res
+        d = np.hypot(cx - xy[0], cy - xy[1])
+        b = int(np.argmin(d))
+        return None if d[b] > max_dist else np.array([cx[b], cy[b]])
+
+    def segment_free(self, a, b) -> bool:
+        n = max(2, int(np.ceil(np.hypot(b[0] - a[0], b[1] - a[1]) / (0.5 * self.res))) + 1)
+        t = np.linspace(0.0, 1.0, n)[:, None]
+        return bool(self.free_many(a[None] * (1 - t) + b[None] * t).all())
+
+
+def _endpoints(grid, start, goal):
+    s = np.asarray(start, dtype=float)[:2]
+    g = np.asarray(goal, dtype=float)[:2]
+    prefix = []
+    if not grid.is_free(*s):
+        s2 = grid.nearest_free(s)
+        if s2 is None:
+            raise PlanningError("start is not in free space")
+        prefix, s = [s], s2
+    if not grid.is_free(*g):
+        raise PlanningError("goal is not in free space")
+    return s, g, prefix
+
+
+def rrt_star(grid: FreeGrid, bounds, start, goal, *, seed: int, iterations: int, wall_cap: float,
+             extend: float, goal_tol: float = 0.03):
+    """RRT* from start to goal (xy). Returns the simplified polyline (P, 2) or raises
+    PlanningError. ``seed`` resets OMPL's seed generator for this call."""
+    ob, og, ou = _load_ompl()
+    s, g, prefix = _endpoints(grid, start, goal)
+    if grid.segment_free(s, g):  # the straight line is optimal
+        return np.array(prefix + [s, g])
+    ou.RNG.setSeed(int(seed) % (2**31 - 1) + 1)
+    space = ob.RealVectorStateSpace(2)
+    bd = ob.RealVectorBounds(2)
+    bd.setLow(0, float(bounds[0]))
+    bd.setLow(1, float(bounds[1]))
+    bd.setHigh(0, float(bounds[2]))
+    bd.setHigh(1, float(bounds[3]))
+    space.setBounds(bd)
+    si = ob.SpaceInformation(space)
+    is_free = grid.is_free
+    si.setStateValidityChecker(lambda st: is_free(st[0], st[1]))
+    extent = float(np.hypot(bounds[2] - bounds[0], bounds[3] - bounds[1]))
+    si.setStateValidityCheckingResolution(min(0.5, 0.5 * grid.res / extent))
+    si.setup()
+    a = space.allocState()
+    a[0], a[1] = float(s[0]), float(s[1])
+    b = space.allocState()
+    b[0], b[1] = float(g[0]), float(g[1])
+    pdef = ob.ProblemDefinition(si)
+    pdef.setStartAndGoalStates(a, b, goal_tol)
+    pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+    planner = og.RRTstar(si)
+    planner.setRange(float(extend))
+    planner.setProblemDefinition(pdef)
+    planner.setup()
+    t_end = time.monotonic() + wall_cap
+
+    def done():  # OMPL evaluates this many times per iteration: count real iterations
+        return planner.numIterations() >= iterations or time.monotonic() > t_end
+
+    planner.solve(ob.PlannerTerminationCondition(done))
+    if not pdef.hasExactSolution():
+        raise PlanningError(f"RRT* found no path in {iterations} iterations")
+    path = pdef.getSolutionPath()
+    og.PathSimplifier(si).reduceVertices(path)
+    pts = np.array([[path.getState(k)[0], path.getState(k)[1]] for k in range(path.getStateCount())])
+    pts = _shortcut(grid, pts)
+    pts[-1] = g
+    return np.array(prefix + list(pts))
+
+
+def _shortcut(grid, pts):
+    """Deterministic greedy shortcutting: from each kept vertex jump to the farthest visible one."""
+    out = [pts[0]]
+    i = 0
+    while i < len(pts) - 1:
+        j = len(pts) - 1
+        while j > i + 1 and not grid.segment_free(pts[i], pts[j]):
+            j -= 1
+        out.append(pts[j])
+        i = j
+    return np.array(out)
+
+
+def path_length(pts) -> float:
+    pts = np.asarray(pts)
+    return float(np.hypot(*np.diff(pts, axis=0).T).sum()) if len(pts) > 1 else 0.0
+
+
+class GridPlanner:
+    """Shortest 8-connected paths over the free grid (scipy.sparse.csgraph.dijkstra), then
+    shortcut. One Dijkstra per start gives the path and its length to every goal at once."""
+
+    def __init__(self, grid: FreeGrid):
+        import scipy.sparse as sp
+
+        self.grid = grid
+        nx, ny = grid.nx, grid.ny
+        idx = np.arange(nx * ny).reshape(nx, ny)
+        free = grid.mask
+        rows, cols, wts = [], [], []
+        for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
+            sx = slice(dx, nx) if dx >= 0 else slice(0, nx + dx)
+            sy = slice(dy, ny) if dy >= 0 else slice(0, ny + dy)
+            ax = slice(0, nx - dx) if dx >= 0 else slice(-dx, nx)
+            ay = slice(0, ny - dy) if dy >= 0 else slice(-dy, ny)
+            a, b = idx[ax, ay], idx[sx, sy]
+            ok = free[ax, ay] & free[sx, sy]
+            rows.append(a[ok])
+            cols.append(b[ok])
+            wts.append(np.full(int(ok.sum()), grid.res * np.hypot(dx, dy)))
+        r, c, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(wts)
+        self.graph = sp.csr_matrix((np.concatenate([w, w]), (np.concatenate([r, c]), np.concatenate([c, r]))),
+                                   shape=(nx * ny, nx * ny))
+
+    def cell(self, xy):
+        g = self.grid
+        ix = int(np.clip((xy[0] - g.origin[0]) / g.res, 0, g.nx - 1))
+        iy = int(np.clip((xy[1] - g.origin[1]) / g.res, 0, g.ny - 1))
+        return ix * g.ny + iy
+
+    def from_start(self, start):
+        """Dijkstra from start: (distances to every cell, predecessors, start used, prefix)."""
+        from scipy.sparse.csgraph import dijkstra
+
+        s = np.asarray(start, dtype=float)[:2]
+        prefix = []
+        if not self.grid.is_free(*s):
+            s2 = self.grid.nearest_free(s)
+            if s2 is None:
+                raise PlanningError("start is not in free space")
+            prefix, s = [s], s2
+        dist, pred = dijkstra(self.graph, indices=self.cell(s), return_predecessors=True)
+        return dist, pred, s, prefix
+
+    def path(self, search, goal):
+        dist, pred, s, prefix = search
+        g = np.asarray(goal, dtype=float)[:2]
+        if not self.grid.is_free(*g):
+            raise PlanningError("goal is not in free space")
+        c = self.cell(g)
+        if not np.isfinite(dist[c]):
+            raise PlanningError("no path to the goal")
+        cells = [c]
+        while pred[cells[-1]] >= 0:
+            cells.append(int(pred[cells[-1]]))
+        cells = np.array(cells[::-1])
+        gr = self.grid
+        xy = np.column_stack([gr.origin[0] + (cells // gr.ny + 0.5) * gr.res,
+                              gr.origin[1] + (cells % gr.ny + 0.5) * gr.res])
+        pts = np.vstack([s, xy[1:-1], g]) if len(xy) > 2 else np.vstack([s, g])
+        return np.array(prefix + list(_shortcut(gr, pts)))

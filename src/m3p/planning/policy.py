@@ -1,0 +1,162 @@
+"""Candidate policies (paper IV-B.2): a local feedback controller that drives a mode along its
+path to its target pose, using that mode's estimate. Batched over rollouts.
+
+The controller is pure pursuit on the path with turning in place when the heading error is
+large (a unicycle cannot do better in 0.255 m doors), then a final turn to the target's heading
+(the target is a pose: what it sees depends on where it looks). Controls stay within the speed
+and turn-rate limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import angle_diff
+
+
+@dataclass
+class PathSet:
+    """Paths padded to a common length: pts (C, P, 2), s (C, P) cumulative arc length,
+    total (C,), final_heading (C,)."""
+
+    pts: np.ndarray
+    s: np.ndarray
+    total: np.ndarray
+    final_heading: np.ndarray
+
+    @staticmethod
+    def from_paths(paths, headings):
+        P = max(len(p) for p in paths)
+        C = len(paths)
+        pts = np.empty((C, P, 2))
+        for c, p in enumerate(paths):
+            pts[c, :len(p)] = p
+            pts[c, len(p):] = p[-1]
+        seg = np.hypot(*np.diff(pts, axis=1).transpose(2, 0, 1))
+        s = np.concatenate([np.zeros((C, 1)), np.cumsum(seg, axis=1)], axis=1)
+        return PathSet(pts, s, s[:, -1].copy(), np.asarray(headings, dtype=float))
+
+    def take(self, idx):
+        return PathSet(self.pts[idx], self.s[idx], self.total[idx], self.final_heading[idx])
+
+
+class Controller:
+    """u = control(est, paths, progress): pure pursuit + turn in place + final alignment."""
+
+    def __init__(self, motion_cfg, lookahead: float, heading_gain: float, goal_tol: float = 0.04,
+                 heading_tol: float = 0.05, turn_in_place: float = 0.6):
+        self.vmax = motion_cfg.max_speed
+        self.wmax = motion_cfg.max_turn_rate
+        self.lookahead = lookahead
+        self.k = heading_gain
+        self.goal_tol = goal_tol
+        self.heading_tol = heading_tol
+        self.turn_in_place = turn_in_place
+
+    def control(self, est, paths: PathSet, progress):
+        """est (B, 3); paths with B rows; progress (B,) arc length reached.
+        Returns (u (B, 2), progress (B,), done (B,))."""
+        B = len(est)
+        a = paths.pts[:, :-1]
+        d = paths.pts[:, 1:] - a
+        dd = np.maximum((d * d).sum(-1), 1e-12)
+        t = np.clip(((est[:, None, :2] - a) * d).sum(-1) / dd, 0.0, 1.0)
+        proj = a + t[..., None] * d
+        dist = np.hypot(*(est[:, None, :2] - proj).transpose(2, 0, 1))
+        s_proj = paths.s[:, :-1] + t * np.sqrt(dd)
+        window = (s_proj >= progress[:, None] - 0.2) & (paths.s[:, :-1] <= progress[:, None] + 0.5)
+        dist = np.where(window, dist, np.inf)
+        k = np.argmin(dist, axis=1)
+        s_new = s_proj[np.arange(B), k]
+        s_new = np.where(np.isfinite(dist[np.arange(B), k]), s_new, progress)
+        progress = np.maximum(progress, s_new)
+        # look-ahead point
+        s_la = np.minimum(progress + self.lookahead, paths.total)
+        j = np.clip((paths.s <= s_la[:, None]).sum(axis=1) - 1, 0, paths.pts.shape[1] - 2)
+        seg = np.maximum(paths.s[np.arange(B), j + 1] - paths.s[np.arange(B), j], 1e-12)
+        f = np.clip((s_la - paths.s[np.arange(B), j]) / seg, 0.0, 1.0)
+        la = paths.pts[np.arange(B), j] + f[:, None] * (paths.pts[np.arange(B), j + 1] - paths.pts[np.arange(B), j])
+        end = paths.pts[:, -1]
+        to_end = np.hypot(end[:, 0] - est[:, 0], end[:, 1] - est[:, 1])
+        arrived = (progress >= paths.total - 0.05) & (to_end < self.goal_tol)
+        to_la = la - est[:, :2]
+        e = angle_diff(np.arctan2(to_la[:, 1], to_la[:, 0]), est[:, 2])
+        e = np.where(np.hypot(to_la[:, 0], to_la[:, 1]) < 1e-6, 0.0, e)
+        remaining = np.maximum(paths.total - progress, to_end)
+        v = self.vmax * np.clip(np.cos(e), 0.0, 1.0) * np.clip(remaining / 0.25 + 0.2, 0.0, 1.0)
+        v = np.where(np.abs(e) > self.turn_in_place, 0.0, v)
+        w = np.clip(self.k * e, -self.wmax, self.wmax)
+        # final alignment to the target's heading
+        eh = angle_diff(paths.final_heading, est[:, 2])
+        v = np.where(arrived, 0.0, v)
+        w = np.where(arrived, np.clip(self.k * eh, -self.wmax, self.wmax), w)
+        done = arrived & (np.abs(eh) < self.heading_tol)
+        w = np.where(done, 0.0, w)
+        return np.column_stack([v, w]), progress, done
+
+
+class PathPolicy:
+    """The executed policy pi_i: follow a path with the estimate of mode ``mode_id``."""
+
+    kind = "path"
+
+    def __init__(self, mode_id: int, path, final_heading: float, controller: Controller, horizon_steps: int):
+        self.mode_id = int(mode_id)
+        self.paths = PathSet.from_paths([np.asarray(path)], [final_heading])
+        self.controller = controller
+        self.progress = np.zeros(1)
+        self.steps = 0
+        self.horizon_steps = horizon_steps
+        self.finished = False
+
+    def estimate(self, belief):
+        k = np.flatnonzero(belief.ids == self.mode_id)
+        return None if len(k) == 0 else belief.means[k[0]]
+
+    def control(self, belief):
+        est = self.estimate(belief)
+        if est is None:
+            self.finished = True
+            return np.zeros(2)
+        u, self.progress, done = self.controller.control(est[None], self.paths, self.progress)
+        self.steps += 1
+        self.finished = bool(done[0]) or self.steps >= self.horizon_steps
+        return u[0]
+
+    def preview(self, belief, motion, steps: int):
+        """Noise-free controls of the next ``steps`` steps, simulated on the tracked estimate."""
+        est = self.estimate(belief)
+        if est is None:
+            return np.zeros((0, 2))
+        x = est[None].copy()
+        prog = self.progress.copy()
+        out = []
+        for _ in range(steps):
+            u, prog, done = self.controller.control(x, self.paths, prog)
+            out.append(u[0])
+            if done[0]:
+                break
+            x = motion.f(x, u)
+        return np.array(out)
+
+
+class SpinPolicy:
+    """The safe fallback: turn in place (safe for every hypothesis of a disc robot)."""
+
+    kind = "spin"
+    mode_id = -1
+
+    def __init__(self, turn_rate: float, steps: int):
+        self.turn_rate = turn_rate
+        self.steps_left = steps
+        self.finished = steps <= 0
+
+    def control(self, belief):
+        self.steps_left -= 1
+        self.finished = self.steps_left <= 0
+        return np.array([0.0, self.turn_rate])
+
+    def preview(self, belief, motion, steps):
+        return np.tile([0.0, self.turn_rate], (min(steps, max(self.steps_left, 0)), 1))

@@ -1,0 +1,96 @@
+"""Picking target states for the modes (paper IV-B.1, Alg. 2, Eq. findtargetnodes).
+
+For mode i: N_i = graph nodes within radius R of mu_i. Alg. 2's weight of a node v in N_i is
+the total weight of its edges into the other modes' neighbourhoods,
+    w_i(v) = sum_{j != i} sum_{p in N_j} W[v, p]   (computed as W @ C^T, C the membership matrix).
+The smallest weight wins. The authors' code broke ties by node index and picked targets that
+could not tell the last two modes apart; here ties go to what is actually expected: if the
+robot were at mode j and made the same relative motion, it would reach v_j = mu_j (+) (mu_i (-) v);
+a node is worth more when the ids seen at v_j differ from those seen at v for more (weight of)
+modes j. Then the shorter straight-line distance wins. A node that is expected to tell no mode
+apart is ranked after every node that tells some apart, and R doubles (up to the map's size)
+while no node of N_i tells any mode apart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..geometry import se2_between, se2_compose
+from .graph import id_incidence
+
+
+@dataclass
+class Target:
+    mode: int  # index of the mode in the belief
+    node: int  # index of the graph node
+    pose: np.ndarray  # (3,)
+    alg2_weight: float
+    confusion: float  # weight of other modes expected to see the same ids there
+    radius: float  # R used
+
+
+def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 1, shortlist: int = 300):
+    """Targets for every mode of the belief: a list (per mode) of up to ``per_mode`` Targets."""
+    M = len(belief)
+    mu = belief.means
+    w = belief.weights
+    N = len(graph.nodes)
+    diag = float(np.hypot(world.bounds[2] - world.bounds[0], world.bounds[3] - world.bounds[1]))
+    out = [[] for _ in range(M)]
+    if M < 2:
+        return out
+    pending = list(range(M))
+    R = radius
+    while pending:
+        hoods = [graph.neighbourhood(mu[l], R) for l in range(M)]
+        rows = np.concatenate([np.full(len(h), l) for l, h in enumerate(hoods)])
+        cols = np.concatenate(hoods)
+        C = sp.csr_matrix((np.ones(len(cols)), (rows, cols)), shape=(M, N))
+        still = []
+        for i in pending:
+            cand = hoods[i]
+            if len(cand) == 0:
+                still.append(i)
+                continue
+            WC = np.asarray((graph.W[cand] @ C.T).todense())  # (n_i, M)
+            alg2 = WC.sum(axis=1) - WC[:, i]
+            # shortlist by Alg. 2 weight (then distance), then look at what is expected there
+            dist = np.hypot(graph.nodes[cand, 0] - mu[i, 0], graph.nodes[cand, 1] - mu[i, 1])
+            order = np.lexsort((dist, alg2))[:shortlist]
+            cand, alg2, dist = cand[order], alg2[order], dist[order]
+            conf = expected_confusion(belief, i, graph.nodes[cand], graph.A[cand], graph.id_values, world, sensor)
+            total = float(w.sum() - w[i])
+            told_none = conf >= total - 1e-12
+            if told_none.all() and R < diag:
+                still.append(i)
+                continue
+            rank = np.lexsort((dist, conf, alg2, told_none))
+            for k in rank[:per_mode]:
+                out[i].append(Target(mode=i, node=int(cand[k]), pose=graph.nodes[cand[k]].copy(),
+                                     alg2_weight=float(alg2[k]), confusion=float(conf[k]), radius=R))
+        pending = still
+        if R >= diag:
+            break
+        R = min(2 * R, diag)
+    return out
+
+
+def expected_confusion(belief, i, poses, A_cand, id_values, world, sensor):
+    """For candidate target poses of mode i (n, 3): the total weight of the other modes j that,
+    after the same relative motion, would stand at v_j = mu_j (+) (mu_i (-) v) and see the same
+    set of ids as at v. A v_j in collision cannot be reached by hypothesis j: it tells j apart."""
+    M = len(belief)
+    others = np.array([j for j in range(M) if j != i])
+    rel = se2_between(belief.means[i], poses)  # (n, 3) motion in mode i's frame
+    vj = se2_compose(belief.means[others][:, None, :], rel[None, :, :])  # (M-1, n, 3)
+    flat = vj.reshape(-1, 3)
+    Aj = id_incidence(sensor, flat, id_values)  # (M-1)*n x I
+    Ai = sp.vstack([A_cand] * len(others)).tocsr()
+    same = np.asarray((abs(Aj - Ai)).sum(axis=1)).ravel() == 0
+    same &= ~world.in_collision(flat)
+    same = same.reshape(len(others), len(poses))
+    return belief.weights[others] @ same

@@ -1,0 +1,199 @@
+"""The episode runner: the facade ``run_episode(world, config, seed=0)``.
+
+The true robot moves with noise and senses with noise, from independent streams spawned from
+one seed. The planner only sees the belief (it runs anything with ``plan(belief, rng=)`` and
+``needs_replan``); the truth never leaks into it.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..belief import MultiHypothesisTracker
+from ..belief.initial import dense_prior, stationary_settle
+from ..config import Config
+from ..errors import ConfigError
+from ..geometry import angle_diff
+from ..models import LandmarkSensor, UnicycleModel
+from ..models.sensor import Detections
+from ..rng import make_streams
+from ..world.loader import check_pose
+from .log import EpisodeLog
+
+
+@dataclass
+class EpisodeOptions:
+    true_pose: tuple | None = None
+    planner: str = "m3p"
+    path_planner: str = "grid"
+    out_dir: Path | None = None
+    progress: object = None  # callable(str) for one line per replan, or None
+    use_cache: bool = True
+
+
+@dataclass
+class Episode:
+    summary: dict
+    log: EpisodeLog
+    decisions: list = field(default_factory=list)
+
+
+PLANNERS = ("m3p",)
+
+
+def make_planner(name, world, sensor, motion, tracker, cfg: Config, path_planner="grid", use_cache=True):
+    if name == "m3p":
+        from ..planning.m3p import M3PPlanner
+
+        return M3PPlanner(world, sensor, motion, tracker, cfg.planner, cfg.graph, path_planner=path_planner,
+                          use_cache=use_cache)
+    raise ConfigError(f"planner must be one of {', '.join(PLANNERS)}, got {name!r}")
+
+
+def run_episode(world, config: Config | None = None, seed: int = 0, options: EpisodeOptions | None = None) -> Episode:
+    cfg = config or Config()
+    opt = options or EpisodeOptions()
+    wall0 = time.perf_counter()
+    streams = make_streams(seed)
+    motion = UnicycleModel(world.motion)
+    sensor = LandmarkSensor(world)
+    tracker = MultiHypothesisTracker(motion, sensor, cfg.tracker)
+    if opt.true_pose is not None:
+        truth = np.array(opt.true_pose, dtype=float)
+        check_pose(world, truth, "--true-pose")
+    else:
+        truth = world.sample_free(1, rng=streams.start, margin=cfg.planner.clearance_margin)[0]
+    true_start = truth.copy()
+    planner = make_planner(opt.planner, world, sensor, motion, tracker, cfg, opt.path_planner, opt.use_cache)
+    out = Path(opt.out_dir) if opt.out_dir else None
+    log = EpisodeLog(out / "events.jsonl" if out else None)
+    say = opt.progress or (lambda s: None)
+    dt = motion.dt
+    t = 0.0
+    collisions = 0
+    path_len = 0.0
+    seen = 0
+
+    def scan():
+        return sensor.sample(truth, rng=streams.sensor)
+
+    # ---- global initialization: a dense prior, then the still robot's scans
+    belief = dense_prior(world, cfg.init)
+    n_prior = len(belief)
+    scans = []
+
+    def still_scans():
+        nonlocal t
+        while True:
+            det = scan()
+            scans.append(det)
+            t += dt
+            yield det
+
+    belief, n_updates, history = stationary_settle(belief, tracker, still_scans(), cfg.init)
+    for det in scans:
+        seen += len(det)
+    log.step(t, truth, np.zeros(2), False, scans[-1] if scans else Detections.empty(), belief)
+    # ---- too many hypotheses (a blank wall in view): turn in place, safe for every hypothesis
+    turn = 0
+    while (len(belief) > cfg.init.max_modes_to_plan or seen < cfg.init.min_landmarks) and turn < cfg.init.max_turn_steps:
+        u = np.array([0.0, 0.5 * world.motion.max_turn_rate])
+        truth = motion.sample(truth, u, rng=streams.motion)
+        det = scan()
+        seen += len(det)
+        belief, _ = tracker.step(belief, u, det)
+        t += dt
+        turn += 1
+        log.step(t, truth, u, False, det, belief)
+    initial_modes = len(belief)
+    log.event(t, "init", prior_modes=n_prior, updates=n_updates, history=history, turn_steps=turn,
+              modes=initial_modes, means=belief.means, weights=belief.weights, ids=belief.ids)
+    say(f"t={t:6.1f}s init: {n_prior} prior modes -> {initial_modes} after {n_updates} scans and {turn} turning steps")
+
+    policy, ids_at_plan = None, belief.ids
+    decisions = []
+    replans = 0
+    planning_wall = 0.0
+    localized = belief.is_localized(cfg.tracker.localized_weight)
+    while not localized and t < cfg.max_time - 1e-9:
+        reason = planner.needs_replan(policy, belief, ids_at_plan)
+        if reason:
+            d = planner.plan(belief, rng=streams.planner)
+            replans += 1
+            planning_wall += d.wall_s
+            policy, ids_at_plan = d.policy, belief.ids.copy()
+            if reason == "expected collision":
+                policy.after_collision_replan = True
+            decisions.append(d)
+            cands = [{k: v for k, v in c.items()} for c in d.candidates]
+            log.event(t, "replan", reason=reason, modes=len(belief), chosen=d.chosen, fallback=d.fallback,
+                      wall_s=d.wall_s, candidates=cands, means=belief.means, weights=belief.weights,
+                      covs=belief.covs, ids=belief.ids)
+            if d.fallback:
+                log.event(t, "fallback", reason=d.fallback)
+            best = d.candidates[d.chosen] if d.chosen >= 0 else None
+            say(f"t={t:6.1f}s replan ({reason}): {len(belief)} modes, "
+                + (f"candidate {d.chosen} of {len(d.candidates)} (mode {best['mode_id']}), score {best['score']:.3f}"
+                   if best else f"fallback: {d.fallback}") + f", {d.wall_s:.2f}s")
+        u = world_clip(motion, policy.control(belief))
+        moved = motion.sample(truth, u, rng=streams.motion) if np.any(u != 0) else truth.copy()
+        hit = bool(world.in_collision(moved[None])[0])
+        if hit:
+            collisions += 1  # the robot touches the wall and stays where it was
+            log.event(t, "collision", pose=moved)
+        else:
+            path_len += float(np.hypot(*(moved[:2] - truth[:2])))
+            truth = moved
+        det = scan()
+        n_before = len(belief)
+        belief, info = tracker.step(belief, u, det)
+        t += dt
+        if info.pruned:
+            log.event(t, "prune", ids=info.pruned, modes=len(belief))
+        if info.merged:
+            log.event(t, "merge", merged=info.merged, modes=len(belief))
+        if info.inconsistent:
+            log.event(t, "inconsistent", detections=len(det))
+        log.step(t, truth, u, hit, det, belief)
+        localized = belief.is_localized(cfg.tracker.localized_weight)
+        if len(belief) != n_before:
+            say(f"t={t:6.1f}s modes {n_before} -> {len(belief)}")
+
+    b = belief.best()
+    err = float(np.hypot(*(belief.means[b, :2] - truth[:2])))
+    herr = float(abs(angle_diff(belief.means[b, 2], truth[2])))
+    correct = bool(localized and err <= 0.2 and herr <= 0.3)
+    if localized:
+        log.event(t, "localized", mode=int(belief.ids[b]), error_m=err, heading_error_rad=herr)
+    summary = {
+        "world": world.name,
+        "planner": opt.planner,
+        "seed": int(seed),
+        "true_start": [round(float(v), 6) for v in true_start],
+        "initial_modes": int(initial_modes),
+        "localized": bool(localized),
+        "correct": correct,
+        "final_error_m": round(err, 6),
+        "final_heading_error_rad": round(herr, 6),
+        "time_to_localize_s": round(t, 6) if localized else None,
+        "path_length_m": round(path_len, 6),
+        "replans": int(replans),
+        "collisions": int(collisions),
+        "planning_wall_s": round(planning_wall, 6),
+        "wall_s": round(time.perf_counter() - wall0, 6),
+        "sim_time_s": round(t, 6),
+    }
+    log.close()
+    if out:
+        log.save(out / "log.npz", world)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return Episode(summary=summary, log=log, decisions=decisions)
+
+
+def world_clip(motion, u):
+    return motion.clip_controls(np.asarray(u, dtype=float))
