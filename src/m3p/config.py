@@ -106,8 +106,9 @@ class TrackerConfig(_Validated):
     gate_prob: float = 0.999  # chi-square(2) gate on the association Mahalanobis distance
     p_detect: float = 0.95  # probability a predicted-visible landmark is detected
     clutter_rate: float = 0.02  # expected unexplained detections per step
-    edge_range: float = 0.06  # m: p_detect ramps down over +-edge_range at the range limit
+    edge_range: float = 0.06  # m: softness of the range limit, added to the predicted std
     edge_bearing: float = math.radians(2.0)  # rad: likewise at the field-of-view edge
+    iekf_iterations: int = 3  # relinearisations of the measurement update (1 = plain EKF)
     merge_mahalanobis: float = 1.0  # merge two modes whose squared distance is below this
     localized_weight: float = 0.99  # localized: one mode with weight >= this (paper)
     max_modes: int = 50000
@@ -124,6 +125,7 @@ class TrackerConfig(_Validated):
         "merge_mahalanobis": dict(lo=0),
         "localized_weight": dict(lo=0.5, hi=1, hi_open=True),
         "max_modes": dict(lo=1, integer=True),
+        "iekf_iterations": dict(lo=1, hi=20, integer=True),
     }
 
     def _extra_checks(self):

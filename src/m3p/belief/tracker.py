@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from scipy.special import logsumexp
+from scipy.special import logsumexp, ndtr
 from scipy.stats import chi2
 
 from ..config import TrackerConfig
@@ -96,13 +96,15 @@ class MultiHypothesisTracker:
         flat = np.flatnonzero(alive.ravel())
         fm = means.reshape(B * M, 3)
         fP = covs.reshape(B * M, 3, 3)
-        pi, pl, zhat = self.sensor.visible(fm[flat], range_margin=cfg.edge_range, bearing_margin=cfg.edge_bearing)
+        # widen the predicted region by 3 sigma of the least certain heading (capped): a landmark
+        # just outside a mode's field of view may well be inside the robot's
+        th_std = float(np.sqrt(fP[flat, 2, 2].max())) if len(flat) else 0.0
+        bmargin = cfg.edge_bearing + min(3.0 * th_std, np.radians(15.0))
+        pi, pl, zhat = self.sensor.visible(fm[flat], range_margin=cfg.edge_range, bearing_margin=bmargin)
         pf = flat[pi]  # flat mode index of each predicted pair
         pb = pf // M
         sc = self.sensor.cfg
         hard = (zhat[:, 0] <= sc.max_range) & (np.abs(zhat[:, 1]) <= sc.half_fov)
-        pd = cfg.p_detect * _ramp(sc.max_range - zhat[:, 0], cfg.edge_range) * _ramp(
-            sc.half_fov - np.abs(zhat[:, 1]), cfg.edge_bearing)
         lm_ids = self.sensor.lm_ids[pl]
         D = det_ids.shape[1]
         n_det = (det_ids >= 0).sum(axis=1)  # (B,)
@@ -111,6 +113,11 @@ class MultiHypothesisTracker:
         H = self.sensor.dh_dx(fm[pf], self.sensor.lm_xy[pl])  # (P, 2, 3)
         Rm = self.sensor.R(zhat[:, 0])  # (P, 2, 2)
         S = H @ fP[pf] @ np.swapaxes(H, 1, 2) + Rm
+        # probability of detection: p_detect times the probability, under the mode's predicted
+        # observation N(zhat, S), that the landmark is inside range and field of view
+        sr = np.hypot(np.sqrt(S[:, 0, 0]), cfg.edge_range)
+        sb = np.hypot(np.sqrt(S[:, 1, 1]), cfg.edge_bearing)
+        pd = cfg.p_detect * ndtr((sc.max_range - zhat[:, 0]) / sr) * ndtr((sc.half_fov - np.abs(zhat[:, 1])) / sb)
         Sinv = np.linalg.inv(S)
         same = det_ids[pb] == lm_ids[:, None]  # (P, D)
         nu = innovation(det_z[pb], zhat[:, None, :])  # (P, D, 2)
@@ -155,8 +162,8 @@ class MultiHypothesisTracker:
 
         # ---- EKF update of every mode with its matched pairs (stacked, Joseph form)
         if len(k_idx):
-            means_f, covs_f = self._ekf_update(fm.copy(), fP.copy(), pf[k_idx], H[k_idx], Rm[k_idx],
-                                               nu[k_idx, d_idx])
+            means_f, covs_f = self._ekf_update(fm.copy(), fP.copy(), pf[k_idx], pl[k_idx], Rm[k_idx],
+                                               det_z[pb[k_idx], d_idx])
             means = means_f.reshape(B, M, 3)
             covs = covs_f.reshape(B, M, 3, 3)
 
@@ -203,10 +210,12 @@ class MultiHypothesisTracker:
             ds.append(cols[c[good]])
         return np.concatenate(ks), np.concatenate(ds)
 
-    def _ekf_update(self, fm, fP, f_of_pair, H, R, nu):
-        """Stack each mode's matched pairs into one measurement and apply the EKF update with
-        the Joseph form P = (I - K H) P (I - K H)^T + K R K^T (keeps P symmetric PD where the
-        short form loses it to round-off)."""
+    def _ekf_update(self, fm, fP, f_of_pair, l_of_pair, R, z):
+        """Stack each mode's matched pairs into one measurement and apply the iterated EKF
+        update (``iekf_iterations`` relinearisations of h about the new estimate: the first
+        scans after initialization can be 10 degrees off, where one linearisation is
+        overconfident), with the Joseph form P = (I - K H) P (I - K H)^T + K R K^T, which keeps
+        P symmetric PD where the short form loses it to round-off."""
         order = np.argsort(f_of_pair, kind="stable")
         f_sorted = f_of_pair[order]
         modes, start, counts = np.unique(f_sorted, return_index=True, return_counts=True)
@@ -214,30 +223,33 @@ class MultiHypothesisTracker:
         slot = np.arange(len(order)) - np.repeat(start, counts)
         row = np.searchsorted(modes, f_sorted)
         n = len(modes)
-        Hs = np.zeros((n, kmax, 2, 3))
+        used = np.zeros((n, kmax), dtype=bool)
+        used[row, slot] = True
+        lxy = np.zeros((n, kmax, 2))
+        lxy[row, slot] = self.sensor.lm_xy[l_of_pair[order]]
+        zs = np.zeros((n, kmax, 2))
+        zs[row, slot] = z[order]
         Rs = np.zeros((n, kmax, kmax, 2, 2))
         Rs[:, np.arange(kmax), np.arange(kmax)] = np.eye(2)  # unused slots: unit noise, zero H
-        nus = np.zeros((n, kmax, 2))
-        Hs[row, slot] = H[order]
         Rs[row, slot, slot] = R[order]
-        nus[row, slot] = nu[order]
-        Hs = Hs.reshape(n, 2 * kmax, 3)
         Rs = Rs.transpose(0, 1, 3, 2, 4).reshape(n, 2 * kmax, 2 * kmax)
-        nus = nus.reshape(n, 2 * kmax)
+        x0 = fm[modes]
         P = fP[modes]
-        S = Hs @ P @ np.swapaxes(Hs, 1, 2) + Rs
-        K = np.swapaxes(np.linalg.solve(S, Hs @ P), 1, 2)  # P H^T S^-1 (S, P symmetric)
-        mu = fm[modes] + np.einsum("nab,nb->na", K, nus)
-        mu[:, 2] = wrap_angle(mu[:, 2])
+        x = x0.copy()
+        for _ in range(max(1, self.cfg.iekf_iterations)):
+            Hs = self.sensor.dh_dx(x[:, None, :], lxy) * used[..., None, None]  # (n, kmax, 2, 3)
+            zh = self.sensor.h(x[:, None, :], lxy)
+            nus = innovation(zs, zh) * used[..., None]
+            Hs = Hs.reshape(n, 2 * kmax, 3)
+            dx = x0 - x
+            dx[:, 2] = wrap_angle(dx[:, 2])
+            r = nus.reshape(n, 2 * kmax) - np.einsum("nab,nb->na", Hs, dx)
+            S = Hs @ P @ np.swapaxes(Hs, 1, 2) + Rs
+            K = np.swapaxes(np.linalg.solve(S, Hs @ P), 1, 2)  # P H^T S^-1 (S, P symmetric)
+            x = x0 + np.einsum("nab,nb->na", K, r)
+            x[:, 2] = wrap_angle(x[:, 2])
         IKH = np.eye(3)[None] - K @ Hs
         P = IKH @ P @ np.swapaxes(IKH, 1, 2) + K @ Rs @ np.swapaxes(K, 1, 2)
-        fm[modes] = mu
+        fm[modes] = x
         fP[modes] = 0.5 * (P + np.swapaxes(P, 1, 2))
         return fm, fP
-
-
-def _ramp(margin, width):
-    """1 well inside the edge, 0.5 on it, 0 at ``width`` beyond it (a hard step if width = 0)."""
-    if width <= 0:
-        return (margin >= 0).astype(float)
-    return np.clip(0.5 + margin / (2.0 * width), 0.0, 1.0)

@@ -1,0 +1,164 @@
+"""The m3p command line: the only module that talks to a person.
+
+  m3p run WORLD [--seed N] [--true-pose X Y THETA] [--planner m3p] [--max-time S]
+                [--out DIR] [--json] [--no-animation]
+  m3p demo      the maze from the authors' kidnapped pose (3.4, 0.6, -1.57), figures in runs/demo
+  m3p worlds | m3p show WORLD --out FILE.png | m3p perf [--json]
+
+Exit status: 0 for a completed episode (localized or not), 2 for bad input, with a short
+message whose last line names the file, field and problem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+from .errors import M3PError
+
+DEMO_POSE = (3.4, 0.6, -1.57)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # exit 2 with one short line, as argparse does, but name the tool
+        self.print_usage(sys.stderr)
+        sys.stderr.write(f"m3p: error: {message}\n")
+        sys.exit(2)
+
+
+def _finite(s):
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {s!r}")
+    return v
+
+
+def _positive(s):
+    v = _finite(s)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {s!r}")
+    return v
+
+
+def _seed(s):
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {s!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {s!r}")
+    return v
+
+
+def build_parser():
+    p = _Parser(prog="m3p", description="Multi-Modal Motion Planner: a lost robot finds out where it is.")
+    sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+    r = sub.add_parser("run", help="run one kidnapped-robot episode")
+    r.add_argument("world", help="a built-in world name (see `m3p worlds`) or a world file path")
+    r.add_argument("--seed", type=_seed, default=0, help="one seed for the whole episode (default 0)")
+    r.add_argument("--true-pose", type=_finite, nargs=3, metavar=("X", "Y", "THETA"),
+                   help="the true start pose (m, m, rad); default: drawn from free space by the seed")
+    r.add_argument("--planner", default="m3p", choices=["m3p"], help="motion planner (default m3p)")
+    r.add_argument("--path-planner", default="grid", choices=["grid", "rrtstar"],
+                   help="candidate trajectories: grid search (default) or OMPL RRT*")
+    r.add_argument("--weight-model", default="detection", choices=["detection", "paper"],
+                   help="mode weight update: detection likelihood (default) or the paper's Alg. 3")
+    r.add_argument("--max-time", type=_positive, default=300.0, help="simulated seconds at most (default 300)")
+    r.add_argument("--out", type=Path, help="directory for summary.json, the log and the figures")
+    r.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    r.add_argument("--no-animation", action="store_true", help="skip episode.gif")
+    d = sub.add_parser("demo", help="the maze from the authors' kidnapped pose; figures in runs/demo")
+    d.add_argument("--out", type=Path, default=Path("runs/demo"))
+    d.add_argument("--no-animation", action="store_true")
+    sub.add_parser("worlds", help="list the built-in worlds")
+    s = sub.add_parser("show", help="draw a world")
+    s.add_argument("world")
+    s.add_argument("--out", type=Path, required=True)
+    f = sub.add_parser("perf", help="speed benchmarks (medians), as JSON with --json")
+    f.add_argument("--json", action="store_true")
+    f.add_argument("--repeats", type=int, default=3)
+    return p
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    try:
+        code = _dispatch(args)
+    except M3PError as e:
+        sys.stderr.write(f"m3p: error: {e}\n")
+        code = 2
+    except KeyboardInterrupt:
+        sys.stderr.write("m3p: interrupted\n")
+        code = 130
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)  # skip interpreter teardown: OMPL's bindings print leak noise there
+
+
+def _dispatch(args):
+    from .world import builtin_worlds, load_world
+
+    if args.cmd == "worlds":
+        for name, desc in builtin_worlds().items():
+            print(f"{name:12s} {desc}")
+        return 0
+    if args.cmd == "show":
+        world = load_world(args.world)
+        from .viz.plots import draw_world
+
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        draw_world(world, args.out)
+        print(f"wrote {args.out}")
+        return 0
+    if args.cmd == "perf":
+        from .perf import run_perf
+
+        res = run_perf(repeats=max(1, args.repeats), log=lambda s: print(s, file=sys.stderr, flush=True))
+        print(json.dumps(res, indent=None if args.json else 2))
+        return 0
+    if args.cmd == "demo":
+        return _run(world_spec="maze", seed=0, true_pose=DEMO_POSE, planner="m3p", path_planner="grid",
+                    weight_model="detection", max_time=300.0, out=args.out, as_json=False,
+                    animation=not args.no_animation)
+    return _run(world_spec=args.world, seed=args.seed, true_pose=args.true_pose, planner=args.planner,
+                path_planner=args.path_planner, weight_model=args.weight_model, max_time=args.max_time,
+                out=args.out, as_json=args.json, animation=not args.no_animation)
+
+
+def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_time, out, as_json, animation):
+    from .config import Config, TrackerConfig
+    from .sim import EpisodeOptions, run_episode
+    from .world import load_world
+
+    world = load_world(world_spec)
+    cfg = Config(tracker=TrackerConfig(weight_model=weight_model), max_time=max_time)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    progress = (lambda s: print(s, file=sys.stderr, flush=True)) if as_json else (lambda s: print(s, flush=True))
+    ep = run_episode(world, cfg, seed=seed, options=EpisodeOptions(
+        true_pose=tuple(true_pose) if true_pose is not None else None, planner=planner,
+        path_planner=path_planner, out_dir=out, progress=progress))
+    if out is not None:
+        from .viz.plots import write_run_figures
+
+        write_run_figures(out, animation=animation)
+    if as_json:
+        print(json.dumps(ep.summary))
+    else:
+        s = ep.summary
+        print(json.dumps(s, indent=2))
+        if out is not None:
+            extra = "" if not animation else ", episode.gif"
+            print(f"wrote {out}/summary.json, log.npz, events.jsonl, summary.png, modes.png{extra}")
+    return 0
+
+
+if __name__ == "__main__":
+    main()

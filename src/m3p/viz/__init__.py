@@ -1,0 +1,1 @@
+"""Plots and animations drawn from episode logs; the only package that imports matplotlib."""

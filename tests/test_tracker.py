@@ -1,0 +1,115 @@
+import numpy as np
+import pytest
+
+from m3p.belief import GaussianMixtureBelief, MultiHypothesisTracker, merge_modes
+from m3p.config import TrackerConfig
+from m3p.models import LandmarkSensor, UnicycleModel
+from m3p.models.sensor import Detections
+from m3p.world import world_from_dict
+
+P0 = np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2])
+
+
+def _setup(landmarks, model="detection"):
+    w = world_from_dict({"bounds": [0, 0, 10, 4], "landmarks": [{"id": i, "x": x, "y": y} for i, x, y in landmarks]})
+    s = LandmarkSensor(w)
+    return w, s, MultiHypothesisTracker(UnicycleModel(w.motion), s, TrackerConfig(weight_model=model))
+
+
+def _belief(means):
+    return GaussianMixtureBelief.uniform(np.array(means, dtype=float), P0)
+
+
+def test_association_with_repeated_ids_matches_the_right_copy():
+    # two landmarks share id 7; each mode must match the detection to the copy it predicts
+    w, s, tr = _setup([(7, 2.0, 1.0), (7, 7.0, 1.0), (8, 2.0, 1.2)])
+    truth = np.array([1.0, 1.1, 0.0])
+    det = s.observe(truth)
+    b = _belief([truth, [6.0, 1.1, 0.0]])
+    nb, info = tr.update_only(b, det, merge=False)
+    # mode 0 explains both detections; mode 1 predicts only one id-7 landmark and no id 8
+    assert info.n_matched.tolist() == [2, 1]
+    assert nb.weights[0] > 0.99
+
+
+def test_two_same_id_landmarks_in_one_view_use_optimal_assignment():
+    w, s, tr = _setup([(7, 2.0, 0.9), (7, 2.0, 1.3)])
+    truth = np.array([1.0, 1.1, 0.0])
+    det = s.observe(truth)
+    assert len(det) == 2
+    nb, info = tr.update_only(_belief([truth]), Detections(det.ids[::-1], det.z[::-1]), merge=False)
+    assert info.n_matched.tolist() == [2]
+    np.testing.assert_allclose(nb.means[0], truth, atol=1e-3)
+
+
+@pytest.mark.parametrize("model", ["detection", "paper"])
+def test_weight_update_cases(model):
+    # landmarks 1,2 in front of mode A; mode B (elsewhere) predicts only 1; mode C predicts 3
+    w, s, tr = _setup([(1, 2.0, 1.0), (2, 2.0, 1.3), (1, 7.0, 1.0), (3, 7.0, 3.0), (3, 4.0, 3.0)], model)
+    A = [1.0, 1.15, 0.0]
+    B = [6.0, 1.15, 0.0]
+    C = [3.0, 3.0, 0.0]
+    det_all = s.observe(np.array(A))  # the robot is at A: sees 1 and 2
+    nb, info = tr.update_only(_belief([A, B, C]), det_all, merge=False)
+    assert info.n_predicted.tolist() == [2, 1, 1]
+    assert info.n_matched.tolist() == [2, 1, 0]
+    lw = dict(zip(nb.ids.tolist(), nb.log_weights.tolist()))
+    assert lw[0] == max(lw.values())  # as many landmarks as predicted wins
+    # fewer observed than predicted: A sees nothing although it expects 2
+    nb2, _ = tr.update_only(_belief([A, C]), Detections.empty(), merge=False)
+    if model == "detection":
+        assert nb2.weights[0] < nb2.weights[1]  # negative information counts against A
+    else:
+        assert nb2.weights[0] <= nb2.weights[1] + 1e-12
+    # mismatched: an id the map does not have
+    nb3, info3 = tr.update_only(_belief([A]), Detections(np.array([99]), np.array([[1.0, 0.0]])), merge=False)
+    assert info3.n_matched.tolist() == [0]
+    nb3.check_invariants()
+
+
+def test_unique_landmark_decides_between_symmetric_modes():
+    # the detection model removes the mode that fails to see a distinctive landmark in a few steps;
+    # the paper's gamma factor (kappa 1e-4) barely moves it: the reason detection is the default
+    lms = [(1, 2.0, 1.0), (1, 7.0, 1.0), (40, 2.0, 1.3)]
+    A, B = [1.0, 1.15, 0.0], [6.0, 1.15, 0.0]
+    for model, expect_pruned in (("detection", True), ("paper", False)):
+        w, s, tr = _setup(lms, model)
+        b = _belief([A, B])
+        det = s.observe(np.array(A))
+        for _ in range(5):
+            b, _ = tr.update_only(b, det, merge=False)
+        assert (len(b) == 1) == expect_pruned, model
+
+
+def test_weights_never_reset_when_nothing_explains_the_scan():
+    w, s, tr = _setup([(1, 2.0, 1.0)])
+    b = _belief([[1.0, 1.0, 0.0], [5.0, 2.0, 1.0]])
+    det = Detections(np.array([50, 51]), np.array([[1.0, 0.1], [1.2, -0.1]]))
+    nb, info = tr.update_only(b, det, merge=False)
+    assert info.inconsistent
+    assert not np.allclose(nb.weights, 0.5)  # Bayes, not a silent reset to uniform
+    nb.check_invariants()
+
+
+def test_prune_and_merge_across_the_pi_seam():
+    means = np.array([[1.0, 1.0, np.pi - 0.005], [1.001, 1.0, -np.pi + 0.005], [3.0, 3.0, 0.0]])
+    covs = np.broadcast_to(np.diag([0.01, 0.01, 0.01]), (3, 3, 3)).copy()
+    lw = np.log([0.5, 0.3, 0.2])
+    mu, P, l, bt, ids, n = merge_modes(means, covs, lw, np.zeros(3), threshold=1.0)
+    assert n == 1 and len(mu) == 2
+    k = int(np.argmax(np.exp(l)))
+    assert abs(abs(mu[k, 2]) - np.pi) < 0.01  # the heading stays at the seam, not at 0
+    np.testing.assert_allclose(np.exp(l).sum(), 1.0)
+    # pruning: a mode below delta_w is removed
+    w, s, tr = _setup([(1, 2.0, 1.0)])
+    b = GaussianMixtureBelief(np.array([[1, 1, np.pi], [5, 3, 0]], float), np.stack([P0, P0]),
+                              np.log([0.995, 0.005]), np.zeros(2))
+    nb, info = tr.update_only(b, Detections.empty(), merge=False)
+    assert len(nb) == 1 and info.pruned == [1]
+
+
+def test_localized_criterion():
+    b = GaussianMixtureBelief(np.zeros((2, 3)), np.stack([P0, P0]), np.log([0.991, 0.009]), np.zeros(2))
+    assert b.is_localized(0.99)
+    b2 = GaussianMixtureBelief(np.zeros((2, 3)), np.stack([P0, P0]), np.log([0.98, 0.02]), np.zeros(2))
+    assert not b2.is_localized(0.99)
