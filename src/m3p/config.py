@@ -145,7 +145,8 @@ class InitConfig(_Validated):
     stable_updates: int = 3  # stop when the mode count is unchanged this many updates
     min_landmarks: int = 2  # turn in place until this many landmarks were seen (and modes few)
     max_modes_to_plan: int = 12  # keep turning in place while more modes than this remain
-    max_turn_steps: int = 120  # at most this many in-place turning steps (two full turns)
+    max_turn_steps: int = 210  # at most this many in-place turning steps (one full turn)
+    max_heading_std: float = 0.5  # rad: keep turning while a mode's heading is less sure than this
 
     SECTION = "init"
     RANGES = {
@@ -158,6 +159,7 @@ class InitConfig(_Validated):
         "min_landmarks": dict(lo=0, integer=True),
         "max_modes_to_plan": dict(lo=1, integer=True),
         "max_turn_steps": dict(lo=0, integer=True),
+        "max_heading_std": dict(lo=0, lo_open=True),
     }
 
 
@@ -179,7 +181,7 @@ class PlannerConfig(_Validated):
     neighbourhood_radius: float = 1.2  # R, m
     c_fail: float = 1e6  # collision penalty c_fail / T
     horizon: float = 60.0  # s, RHC horizon
-    rrt_iterations: int = 1500  # RRT* stops on this iteration count
+    rrt_iterations: int = 5000  # RRT* stops on this iteration count
     rrt_wall_cap: float = 1.0  # s, safety cap only (runs repeat when it is not hit)
     rrt_range: float = 0.3  # m, RRT* extension length
     clearance_margin: float = 0.015  # m, planned paths keep radius + this from walls

@@ -82,38 +82,13 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
     def scan():
         return sensor.sample(truth, rng=streams.sensor)
 
-    # ---- global initialization: a dense prior, then the still robot's scans
-    belief = dense_prior(world, cfg.init)
-    n_prior = len(belief)
-    scans = []
-
-    def still_scans():
-        nonlocal t
-        while True:
-            det = scan()
-            scans.append(det)
-            t += dt
-            yield det
-
-    belief, n_updates, history = stationary_settle(belief, tracker, still_scans(), cfg.init)
-    for det in scans:
-        seen += len(det)
-    log.step(t, truth, np.zeros(2), False, scans[-1] if scans else Detections.empty(), belief)
-    # ---- too many hypotheses (a blank wall in view): turn in place, safe for every hypothesis
-    turn = 0
-    while (len(belief) > cfg.init.max_modes_to_plan or seen < cfg.init.min_landmarks) and turn < cfg.init.max_turn_steps:
-        u = np.array([0.0, 0.5 * world.motion.max_turn_rate])
-        truth = motion.sample(truth, u, rng=streams.motion)
-        det = scan()
-        seen += len(det)
-        belief, _ = tracker.step(belief, u, det)
-        t += dt
-        turn += 1
-        log.step(t, truth, u, False, det, belief)
+    robot = TrueRobot(world, motion, sensor, truth, streams)
+    belief, t, init_info = initialize(world, cfg, tracker, robot, log)
+    truth = robot.pose
     initial_modes = len(belief)
-    log.event(t, "init", prior_modes=n_prior, updates=n_updates, history=history, turn_steps=turn,
-              modes=initial_modes, means=belief.means, weights=belief.weights, ids=belief.ids)
-    say(f"t={t:6.1f}s init: {n_prior} prior modes -> {initial_modes} after {n_updates} scans and {turn} turning steps")
+    log.event(t, "init", modes=initial_modes, means=belief.means, weights=belief.weights, ids=belief.ids, **init_info)
+    say(f"t={t:6.1f}s init: {init_info['prior_modes']} prior modes -> {initial_modes} after "
+        f"{init_info['updates']} scans and {init_info['turn_steps']} turning steps")
 
     policy, ids_at_plan = None, belief.ids
     decisions = []
@@ -193,6 +168,63 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
         log.save(out / "log.npz", world)
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return Episode(summary=summary, log=log, decisions=decisions)
+
+
+class TrueRobot:
+    """The simulated robot: noisy motion and noisy scans from the episode's own streams."""
+
+    def __init__(self, world, motion, sensor, pose, streams):
+        self.world, self.motion, self.sensor, self.streams = world, motion, sensor, streams
+        self.pose = np.array(pose, dtype=float)
+
+    def scan(self):
+        return self.sensor.sample(self.pose, rng=self.streams.sensor)
+
+    def turn(self, rate):
+        """Turn in place (safe for a disc robot whatever the hypothesis)."""
+        self.pose = self.motion.sample(self.pose, np.array([0.0, rate]), rng=self.streams.motion)
+
+
+def initialize(world, cfg, tracker, robot, log=None):
+    """Global initialization (paper V-B): a dense prior, then the still robot's scans, each
+    applied once, until the mode count is stable. Then, where that view leaves too many modes,
+    too few landmarks, or a heading that is poorly pinned down (landmarks on one wall leave the
+    heading and the sideways position trading off), turn in place, which is safe for every
+    hypothesis, updating with every scan. Returns (belief, simulated time, info)."""
+    dt = robot.motion.dt
+    belief = dense_prior(world, cfg.init)
+    n_prior = len(belief)
+    scans = []
+
+    def still_scans():
+        while True:
+            det = robot.scan()
+            scans.append(det)
+            yield det
+
+    belief, n_updates, history = stationary_settle(belief, tracker, still_scans(), cfg.init)
+    t = dt * len(scans)
+    seen = sum(len(d) for d in scans)
+    if log is not None:
+        log.step(t, robot.pose, np.zeros(2), False, scans[-1] if scans else Detections.empty(), belief)
+    turn = 0
+    ic = cfg.init
+
+    def unsure(b):
+        return (len(b) > ic.max_modes_to_plan or seen < ic.min_landmarks
+                or float(np.sqrt(b.covs[:, 2, 2].max())) > ic.max_heading_std)
+
+    rate = 0.5 * world.motion.max_turn_rate
+    while unsure(belief) and turn < ic.max_turn_steps:
+        robot.turn(rate)
+        det = robot.scan()
+        seen += len(det)
+        belief, _ = tracker.step(belief, np.array([0.0, rate]), det)
+        t += dt
+        turn += 1
+        if log is not None:
+            log.step(t, robot.pose, np.array([0.0, rate]), False, det, belief)
+    return belief, t, {"prior_modes": n_prior, "updates": n_updates, "history": history, "turn_steps": turn}
 
 
 def world_clip(motion, u):

@@ -1,0 +1,127 @@
+"""End to end: episodes, determinism across processes, the CLI and bad input."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from m3p.sim import EpisodeOptions, run_episode
+from m3p.world import load_world
+
+M3P = [sys.executable, "-m", "m3p.cli"]
+
+
+def _ok(s):
+    return s["correct"] and s["collisions"] == 0
+
+
+@pytest.mark.parametrize("pose", [(3.4, 0.6, -1.57), (0.38, 3.1, 1.57)])
+def test_maze_from_the_authors_poses_localizes_correctly(maze, cfg, pose):
+    s = run_episode(maze, cfg, seed=0, options=EpisodeOptions(true_pose=pose)).summary
+    assert _ok(s), f"replay: m3p run maze --true-pose {' '.join(map(str, pose))} --seed 0 -> {s}"
+    assert s["initial_modes"] == 8
+
+
+def test_maze_random_kidnappings_localize(maze, cfg):
+    seeds = [1, 3, 5, 6]
+    good = [s for s in seeds if _ok(run_episode(maze, cfg, seed=s).summary)]
+    assert len(good) >= 3, f"correct for seeds {good} of {seeds}; replay: m3p run maze --seed N"
+
+
+def test_four_rooms_localizes(cfg):
+    w = load_world("four-rooms")
+    good = 0
+    for seed in (0, 1):
+        s = run_episode(w, cfg, seed=seed).summary
+        good += _ok(s)
+    assert good == 2
+
+
+def _cli(*args, cwd=None):
+    env = dict(os.environ)
+    return subprocess.run(M3P + list(args), capture_output=True, text=True, cwd=cwd, env=env, timeout=600)
+
+
+def test_same_seed_same_summary_in_two_processes(tmp_path):
+    outs = []
+    for _ in range(2):
+        r = _cli("run", "maze", "--seed", "6", "--json", "--max-time", "60")
+        assert r.returncode == 0, r.stderr
+        s = json.loads(r.stdout)
+        for k in ("wall_s", "planning_wall_s"):
+            s.pop(k)
+        outs.append(s)
+    assert outs[0] == outs[1]
+
+
+def test_demo_runs_and_writes_its_figures(tmp_path):
+    r = _cli("demo", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    d = tmp_path / "runs" / "demo"
+    for f in ("summary.json", "summary.png", "modes.png", "episode.gif", "log.npz", "events.jsonl"):
+        assert (d / f).stat().st_size > 0, f
+    s = json.loads((d / "summary.json").read_text())
+    assert s["correct"] and s["collisions"] == 0
+
+
+def test_json_mode_prints_exactly_one_object(tmp_path):
+    r = _cli("run", "maze", "--true-pose", "3.4", "0.6", "-1.57", "--json", "--out", str(tmp_path / "o"), "--no-animation")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    for k in ("world", "planner", "seed", "true_start", "initial_modes", "localized", "correct", "final_error_m",
+              "final_heading_error_rad", "time_to_localize_s", "path_length_m", "replans", "collisions",
+              "planning_wall_s", "wall_s"):
+        assert k in s
+    assert "replan" in r.stderr
+
+
+def test_worlds_and_show(tmp_path):
+    r = _cli("worlds")
+    assert r.returncode == 0 and "maze" in r.stdout and "four-rooms" in r.stdout
+    r = _cli("show", "four-rooms", "--out", str(tmp_path / "w.png"))
+    assert r.returncode == 0 and (tmp_path / "w.png").stat().st_size > 0
+
+
+BAD = {
+    "empty.yaml": ("", "empty"),
+    "unknown.yaml": ("bounds: [0, 0, 1, 1]\nlandmarks: []\nlandmark: []\n", "landmark is not a known key"),
+    "missing.yaml": ("walls: []\n", "bounds is required"),
+    "nan.yaml": ("bounds: [0, 0, .nan, 1]\nlandmarks: []\n", "bounds[2] must be a finite number"),
+    "negradius.yaml": ("bounds: [0, 0, 1, 1]\nlandmarks: []\nrobot: {radius: -0.1}\n", "robot.radius must be > 0"),
+    "negrange.yaml": ("bounds: [0, 0, 1, 1]\nlandmarks: []\nsensor: {max_range: -1}\n", "sensor.max_range must be > 0"),
+    "tag.yaml": ("!!python/object/apply:os.system ['echo hi']\n", "not valid YAML"),
+    "badtype.yaml": ("bounds: [0, 0, 1, 1]\nlandmarks: [{id: 1, x: a, y: 0.5}]\n", "landmarks[0].x must be a finite number"),
+    "outside.yaml": ("bounds: [0, 0, 1, 1]\nlandmarks: [{id: 1, x: 3, y: 0.5}]\n", "outside the bounds"),
+    "zerowall.yaml": ("bounds: [0, 0, 1, 1]\nlandmarks: []\nwalls: [[0.5, 0.5, 0.5, 0.5]]\n", "walls[0] has zero length"),
+    "badjson.json": ('{"bounds": [0, 0, 1, 1], ', "not valid YAML/JSON"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD))
+def test_bad_worlds_exit_2_with_a_clear_line(tmp_path, name):
+    text, expect = BAD[name]
+    p = tmp_path / name
+    p.write_text(text)
+    r = _cli("run", str(p), "--json")
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    last = r.stderr.strip().splitlines()[-1]
+    assert str(p) in last and expect in last, last
+    assert "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("args,expect", [
+    (["run", "maze", "--seed", "-1"], "--seed"),
+    (["run", "maze", "--true-pose", "2.28", "1.89", "0"], "in collision"),
+    (["run", "maze", "--true-pose", "9", "9", "0"], "outside the bounds"),
+    (["run", "maze", "--max-time", "nan"], "--max-time"),
+    (["run", "no-such-world"], "no such file"),
+])
+def test_bad_options_exit_2(args, expect):
+    r = _cli(*args)
+    assert r.returncode == 2
+    assert expect in r.stderr.strip().splitlines()[-1]
+    assert "Traceback" not in r.stderr

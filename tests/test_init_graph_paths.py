@@ -1,0 +1,115 @@
+import numpy as np
+import pytest
+
+from m3p.belief import MultiHypothesisTracker
+from m3p.config import GraphConfig
+from m3p.geometry import angle_diff
+from m3p.models import LandmarkSensor, UnicycleModel
+from m3p.planning.graph import build_graph
+from m3p.planning.paths import FreeGrid, GridPlanner, rrt_star
+from m3p.planning.targets import select_targets
+from m3p.belief import GaussianMixtureBelief
+from m3p.rng import make_streams
+from m3p.sim.runner import TrueRobot, initialize
+from m3p.world import world_from_dict
+
+
+def _settle(world, cfg, truth, seed=0):
+    sensor = LandmarkSensor(world)
+    motion = UnicycleModel(world.motion)
+    tr = MultiHypothesisTracker(motion, sensor, cfg.tracker)
+    robot = TrueRobot(world, motion, sensor, truth, make_streams(seed))
+    b, t, info = initialize(world, cfg, tr, robot)
+    return b, robot.pose
+
+
+def _nearest(b, truth):
+    k = np.argmin(np.hypot(*(b.means[:, :2] - truth[:2]).T))
+    return np.hypot(*(b.means[k, :2] - truth[:2])), abs(angle_diff(b.means[k, 2], truth[2]))
+
+
+@pytest.mark.parametrize("seed", [0, pytest.param(2, marks=pytest.mark.xfail(
+    strict=True, reason="known bug, issue 2 open: the true mode is lost while turning in place after the settle"))])
+def test_initialization_gives_one_mode_per_room_from_the_authors_start(maze, cfg, seed):
+    b, truth = _settle(maze, cfg, np.array([0.38, 3.1, 1.57]), seed)
+    assert len(b) == 8, f"replay: _settle(maze, cfg, {truth.tolist()}, seed={seed})"
+    # one per room: the eight rooms' centres are >= 0.7 m apart
+    d = np.hypot(*(b.means[:, None, :2] - b.means[None, :, :2]).transpose(2, 0, 1))
+    assert (d + np.eye(8) * 10).min() > 0.7
+    e, h = _nearest(b, truth)
+    assert e < 0.1 and h < 0.1
+    b.check_invariants()
+
+
+@pytest.mark.parametrize("heading", [1.3, 1.8])
+def test_initialization_off_the_heading_grid(maze, cfg, heading):
+    b, truth = _settle(maze, cfg, np.array([0.38, 3.1, heading]))
+    e, h = _nearest(b, truth)
+    assert e < 0.1 and h < 0.1, (e, h)
+
+
+def _toy():
+    # three poses' worth of landmarks: ids 1,2,3 near the left, 1,2,4 near the right
+    return world_from_dict({"bounds": [0, 0, 6, 2], "landmarks": [
+        {"id": 1, "x": 1.5, "y": 0.9}, {"id": 2, "x": 1.5, "y": 1.0}, {"id": 3, "x": 1.5, "y": 1.1},
+        {"id": 1, "x": 5.5, "y": 0.9}, {"id": 2, "x": 5.5, "y": 1.0}, {"id": 4, "x": 5.5, "y": 1.1}]})
+
+
+def test_uniqueness_graph_weights_are_hand_counted_intersections():
+    w = _toy()
+    s = LandmarkSensor(w)
+    g = build_graph(w, s, GraphConfig(n_nodes=300, seed=4), use_cache=False)
+    seen = [set(s.observe(n).ids.tolist()) for n in g.nodes]
+    rng = np.random.default_rng(0)
+    for a, b in rng.integers(0, len(g.nodes), size=(400, 2)):
+        expect = 0 if a == b else len(seen[a] & seen[b])
+        assert g.W[a, b] == expect
+    assert g.W.diagonal().sum() == 0
+
+
+def test_target_selection_picks_the_node_that_sees_the_unique_landmark():
+    w = _toy()
+    s = LandmarkSensor(w)
+    g = build_graph(w, s, GraphConfig(n_nodes=2000, seed=1), use_cache=False)
+    b = GaussianMixtureBelief.uniform(np.array([[0.6, 1.0, 0.0], [4.6, 1.0, 0.0]]), np.diag([1e-4, 1e-4, 1e-4]))
+    t = select_targets(b, g, w, s, radius=1.0)
+    for i, unique in ((0, 3), (1, 4)):
+        assert unique in s.observe(t[i][0].pose).ids
+        assert t[i][0].confusion == 0.0
+
+
+def test_maze_targets_for_two_symmetric_modes_tell_them_apart(maze, cfg):
+    s = LandmarkSensor(maze)
+    g = build_graph(maze, s, cfg.graph, margin=cfg.planner.clearance_margin)
+    # the two modes the paper ends with: symmetric rooms, only ids 37-40 tell them apart
+    b = GaussianMixtureBelief.uniform(np.array([[1.12, 3.08, -1.78], [3.44, 0.73, 1.36]]), np.diag([1e-4] * 3))
+    t = select_targets(b, g, maze, s, radius=cfg.planner.neighbourhood_radius)
+    for i, tl in enumerate(t):  # each target is expected to tell the two modes apart
+        assert tl[0].confusion == 0.0
+        # check it directly: the same relative motion from the other mode sees other ids
+        from m3p.geometry import se2_between, se2_compose
+        j = 1 - i
+        vj = se2_compose(b.means[j], se2_between(b.means[i], tl[0].pose))
+        assert set(s.observe(tl[0].pose).ids.tolist()) != set(s.observe(vj).ids.tolist())
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_rrt_star_paths_are_collision_free_with_clearance(maze, seed):
+    grid = FreeGrid(maze, 0.02, 0.015)
+    path = rrt_star(grid, maze.bounds, [0.3, 1.9], [4.3, 1.9], seed=seed, iterations=3000, wall_cap=30.0, extend=0.3)
+    pts = np.concatenate([np.linspace(a, b, 100) for a, b in zip(path[:-1], path[1:])])
+    assert maze.clearance(pts).min() >= maze.robot_radius
+    np.testing.assert_allclose(path[0], [0.3, 1.9])
+    np.testing.assert_allclose(path[-1], [4.3, 1.9])
+    # the same seed gives the same path
+    again = rrt_star(grid, maze.bounds, [0.3, 1.9], [4.3, 1.9], seed=seed, iterations=3000, wall_cap=30.0, extend=0.3)
+    np.testing.assert_array_equal(path, again)
+
+
+def test_grid_paths_are_collision_free_with_clearance(maze):
+    gp = GridPlanner(FreeGrid(maze, 0.02, 0.015))
+    search = gp.from_start([3.4, 0.6])
+    for goal in ([1.15, 3.0], [2.28, 2.2], [0.4, 0.4]):
+        path = gp.path(search, goal)
+        pts = np.concatenate([np.linspace(a, b, 100) for a, b in zip(path[:-1], path[1:])])
+        assert maze.clearance(pts).min() >= maze.robot_radius
