@@ -111,7 +111,6 @@ class TrackerConfig(_Validated):
     iekf_iterations: int = 3  # relinearisations of the measurement update (1 = plain EKF)
     merge_mahalanobis: float = 1.0  # merge two modes whose squared distance is below this
     localized_weight: float = 0.99  # localized: one mode with weight >= this (paper)
-    max_modes: int = 50000
 
     SECTION = "tracker"
     RANGES = {
@@ -124,7 +123,6 @@ class TrackerConfig(_Validated):
         "edge_bearing": dict(lo=0),
         "merge_mahalanobis": dict(lo=0),
         "localized_weight": dict(lo=0.5, hi=1, hi_open=True),
-        "max_modes": dict(lo=1, integer=True),
         "iekf_iterations": dict(lo=1, hi=20, integer=True),
     }
 

@@ -64,23 +64,22 @@ def point_segment_distance(points, segments):
     return np.linalg.norm(p - proj, axis=-1)
 
 
-def segments_cross(p0, p1, segments, end_eps=1e-9):
-    """Whether each ray segment p0[n] -> p1[n] crosses any wall segment.
+def rays_cross(p0, p1, segs, end_eps=1e-9):
+    """Whether each ray segment p0[n] -> p1[n] crosses any of its own segments segs[n].
 
-    p0, p1: (N, 2); segments (K, 4). Returns (N,) bool. Touching the far end p1 (within
-    ``end_eps`` of the ray's length) does not count, so a landmark mounted on a wall face is
-    not hidden by that very wall.
+    p0, p1: (N, 2); segs (N, K, 4) [x1, y1, x2, y2] (or broadcastable, e.g. (1, K, 4)).
+    Returns (N,) bool. Touching the far end p1 (within ``end_eps`` of the ray's length) does not
+    count, so a landmark mounted on a wall face is not hidden by that very wall.
     """
     p0 = np.asarray(p0, dtype=float)
     p1 = np.asarray(p1, dtype=float)
-    out = np.zeros(p0.shape[0], dtype=bool)
-    if len(segments) == 0 or p0.shape[0] == 0:
-        return out
-    s = np.asarray(segments, dtype=float)
-    r = (p1 - p0)[:, None, :]  # (N, 1, 2)
-    q = s[None, :, 0:2]
-    sv = s[None, :, 2:4] - q  # (1, K, 2)
-    qp = q - p0[:, None, :]  # (N, K, 2)
+    segs = np.asarray(segs, dtype=float)
+    if p0.shape[0] == 0 or segs.shape[-2] == 0:
+        return np.zeros(p0.shape[0], dtype=bool)
+    r = (p1 - p0)[:, None, :]
+    q = segs[..., 0:2]
+    sv = segs[..., 2:4] - q
+    qp = q - p0[:, None, :]
     denom = r[..., 0] * sv[..., 1] - r[..., 1] * sv[..., 0]
     parallel = np.abs(denom) < 1e-14
     denom = np.where(parallel, 1.0, denom)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cache import cache_key, load_or_build
-from ..geometry import angle_diff, point_segment_distance, wrap_angle
+from ..geometry import angle_diff, point_segment_distance, rays_cross, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -186,19 +186,7 @@ class LandmarkSensor:
         return out
 
     def _occluded_exact(self, p0, lm_idx):
-        segs = self._segs[self._occ_idx[lm_idx]]  # (P, Kmax, 4)
-        p1 = self.lm_xy[lm_idx]
-        r = (p1 - p0)[:, None, :]
-        q = segs[..., 0:2]
-        sv = segs[..., 2:4] - q
-        qp = q - p0[:, None, :]
-        denom = r[..., 0] * sv[..., 1] - r[..., 1] * sv[..., 0]
-        parallel = np.abs(denom) < 1e-14
-        denom = np.where(parallel, 1.0, denom)
-        t = (qp[..., 0] * sv[..., 1] - qp[..., 1] * sv[..., 0]) / denom
-        u = (qp[..., 0] * r[..., 1] - qp[..., 1] * r[..., 0]) / denom
-        hit = (~parallel) & (t >= 0.0) & (t < 1.0 - 1e-9) & (u >= 0.0) & (u <= 1.0)
-        return hit.any(axis=1)
+        return rays_cross(p0, self.lm_xy[lm_idx], self._segs[self._occ_idx[lm_idx]])
 
     def observe(self, pose) -> Detections:
         """Noise-free scan from one pose (the most likely observation)."""

@@ -77,14 +77,8 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
     t = 0.0
     collisions = 0
     path_len = 0.0
-    seen = 0
-
-    def scan():
-        return sensor.sample(truth, rng=streams.sensor)
-
     robot = TrueRobot(world, motion, sensor, truth, streams)
     belief, t, init_info = initialize(world, cfg, tracker, robot, log)
-    truth = robot.pose
     initial_modes = len(belief)
     log.event(t, "init", modes=initial_modes, means=belief.means, weights=belief.weights, ids=belief.ids, **init_info)
     say(f"t={t:6.1f}s init: {init_info['prior_modes']} prior modes -> {initial_modes} after "
@@ -115,16 +109,13 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
             say(f"t={t:6.1f}s replan ({reason}): {len(belief)} modes, "
                 + (f"candidate {d.chosen} of {len(d.candidates)} (mode {best['mode_id']}), score {best['score']:.3f}"
                    if best else f"fallback: {d.fallback}") + f", {d.wall_s:.2f}s")
-        u = world_clip(motion, policy.control(belief))
-        moved = motion.sample(truth, u, rng=streams.motion) if np.any(u != 0) else truth.copy()
-        hit = bool(world.in_collision(moved[None])[0])
+        u = motion.clip_controls(policy.control(belief))
+        hit, step_len = robot.move(u)
         if hit:
-            collisions += 1  # the robot touches the wall and stays where it was
-            log.event(t, "collision", pose=moved)
-        else:
-            path_len += float(np.hypot(*(moved[:2] - truth[:2])))
-            truth = moved
-        det = scan()
+            collisions += 1
+            log.event(t, "collision", pose=robot.pose)
+        path_len += step_len
+        det = robot.scan()
         n_before = len(belief)
         belief, info = tracker.step(belief, u, det)
         t += dt
@@ -134,11 +125,12 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
             log.event(t, "merge", merged=info.merged, modes=len(belief))
         if info.inconsistent:
             log.event(t, "inconsistent", detections=len(det))
-        log.step(t, truth, u, hit, det, belief)
+        log.step(t, robot.pose, u, hit, det, belief)
         localized = belief.is_localized(cfg.tracker.localized_weight)
         if len(belief) != n_before:
             say(f"t={t:6.1f}s modes {n_before} -> {len(belief)}")
 
+    truth = robot.pose
     b = belief.best()
     err = float(np.hypot(*(belief.means[b, :2] - truth[:2])))
     herr = float(abs(angle_diff(belief.means[b, 2], truth[2])))
@@ -180,9 +172,18 @@ class TrueRobot:
     def scan(self):
         return self.sensor.sample(self.pose, rng=self.streams.sensor)
 
-    def turn(self, rate):
-        """Turn in place (safe for a disc robot whatever the hypothesis)."""
-        self.pose = self.motion.sample(self.pose, np.array([0.0, rate]), rng=self.streams.motion)
+    def move(self, u):
+        """One noisy step with control u. A parked robot (u = 0) does not drift. A step that
+        would touch an obstacle is blocked: the robot stays where it was. Returns
+        (collided, distance travelled)."""
+        if not np.any(u != 0):
+            return False, 0.0
+        moved = self.motion.sample(self.pose, u, rng=self.streams.motion)
+        if self.world.in_collision(moved[None])[0]:
+            return True, 0.0
+        step = float(np.hypot(*(moved[:2] - self.pose[:2])))
+        self.pose = moved
+        return False, step
 
 
 def initialize(world, cfg, tracker, robot, log=None):
@@ -214,18 +215,14 @@ def initialize(world, cfg, tracker, robot, log=None):
         return (len(b) > ic.max_modes_to_plan or seen < ic.min_landmarks
                 or float(np.sqrt(b.covs[:, 2, 2].max())) > ic.max_heading_std)
 
-    rate = 0.5 * world.motion.max_turn_rate
+    u = np.array([0.0, 0.5 * world.motion.max_turn_rate])  # turning in place cannot collide
     while unsure(belief) and turn < ic.max_turn_steps:
-        robot.turn(rate)
+        robot.move(u)
         det = robot.scan()
         seen += len(det)
-        belief, _ = tracker.step(belief, np.array([0.0, rate]), det)
+        belief, _ = tracker.step(belief, u, det)
         t += dt
         turn += 1
         if log is not None:
-            log.step(t, robot.pose, np.array([0.0, rate]), False, det, belief)
+            log.step(t, robot.pose, u, False, det, belief)
     return belief, t, {"prior_modes": n_prior, "updates": n_updates, "history": history, "turn_steps": turn}
-
-
-def world_clip(motion, u):
-    return motion.clip_controls(np.asarray(u, dtype=float))
