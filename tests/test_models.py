@@ -77,6 +77,23 @@ def test_polar_visibility_map_agrees_with_exact_test(maze):
     assert np.array_equal(fast, exact)
 
 
+@pytest.mark.parametrize("name", ["maze", "four-rooms"])
+def test_potentially_visible_sets_never_change_what_is_visible(name):
+    from m3p.world import load_world
+    w = load_world(name)
+    s = LandmarkSensor(w)
+    poses = w.sample_free(5000, rng=np.random.default_rng(4))
+    assert (s._pvs < len(s.lm_xy)).sum(axis=1).mean() < 0.5 * len(s.lm_xy)  # it does prune
+    for margins in [(0.0, 0.0), (0.06, 0.3)]:
+        fast = s.visible(poses, *margins)
+        pvs, s._pvs = s._pvs, None  # the full scan over every landmark
+        full = s.visible(poses, *margins)
+        s._pvs = pvs
+        assert len(fast[0]) > 0
+        for a, b in zip(fast, full):
+            assert np.array_equal(a, b)
+
+
 def test_noisy_scan_statistics():
     s = LandmarkSensor(_world([(1, 2.0, 1.0)]))
     rng = np.random.default_rng(0)

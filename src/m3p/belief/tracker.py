@@ -112,16 +112,20 @@ class MultiHypothesisTracker:
         # ---- candidate pairs: same id only; Mahalanobis with S = H P H^T + R; chi-square gate
         H = self.sensor.dh_dx(fm[pf], self.sensor.lm_xy[pl])  # (P, 2, 3)
         Rm = self.sensor.R(zhat[:, 0])  # (P, 2, 2)
-        S = H @ fP[pf] @ np.swapaxes(H, 1, 2) + Rm
+        S = _sandwich_2x3(H, fP[pf]) + Rm
         # probability of detection: p_detect times the probability, under the mode's predicted
         # observation N(zhat, S), that the landmark is inside range and field of view
         sr = np.hypot(np.sqrt(S[:, 0, 0]), cfg.edge_range)
         sb = np.hypot(np.sqrt(S[:, 1, 1]), cfg.edge_bearing)
         pd = cfg.p_detect * ndtr((sc.max_range - zhat[:, 0]) / sr) * ndtr((sc.half_fov - np.abs(zhat[:, 1])) / sb)
-        Sinv = np.linalg.inv(S)
+        # S is 2x2 symmetric: determinant and quadratic form in closed form (batched
+        # np.linalg on 10^5 tiny matrices costs more than the arithmetic)
+        sa, sb_, sc_ = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
+        detS = sa * sc_ - sb_ * sb_
         same = det_ids[pb] == lm_ids[:, None]  # (P, D)
         nu = innovation(det_z[pb], zhat[:, None, :])  # (P, D, 2)
-        d2 = np.einsum("pda,pab,pdb->pd", nu, Sinv, nu)
+        n0, n1 = nu[..., 0], nu[..., 1]
+        d2 = (sc_[:, None] * n0 * n0 - 2.0 * sb_[:, None] * n0 * n1 + sa[:, None] * n1 * n1) / detS[:, None]
         gated = same & (d2 <= self.gate)
         k_idx, d_idx = self._assign(pf, gated, d2, D)
 
@@ -132,7 +136,7 @@ class MultiHypothesisTracker:
 
         # ---- log-likelihood of the scan for every mode
         if cfg.weight_model == "detection":
-            logdetS = np.log(np.linalg.det(S))
+            logdetS = np.log(detS)
             matched = np.zeros(len(pf), dtype=bool)
             matched[k_idx] = True
             ll_pair = np.where(matched, 0.0, np.log1p(-np.minimum(pd, 1 - 1e-12)))
@@ -253,3 +257,16 @@ class MultiHypothesisTracker:
         fm[modes] = x
         fP[modes] = 0.5 * (P + np.swapaxes(P, 1, 2))
         return fm, fP
+
+
+def _sandwich_2x3(H, P):
+    """H P H^T for stacks of (2, 3) H and symmetric (3, 3) P, written out: batched matmul on
+    10^5 tiny matrices is several times slower than the 27 multiply-adds."""
+    T = [[P[:, i, 0] * H[:, b, 0] + P[:, i, 1] * H[:, b, 1] + P[:, i, 2] * H[:, b, 2] for b in range(2)]
+         for i in range(3)]  # T[i][b] = (P H^T)_{ib}
+    S = np.empty((len(H), 2, 2))
+    for a in range(2):
+        for b in range(a, 2):
+            S[:, a, b] = H[:, a, 0] * T[0][b] + H[:, a, 1] * T[1][b] + H[:, a, 2] * T[2][b]
+    S[:, 1, 0] = S[:, 0, 1]
+    return S

@@ -80,11 +80,17 @@ class LandmarkSensor:
             k = np.flatnonzero(near[l])
             idx[l, :len(k)] = k
         self._occ_idx = idx
-        key = cache_key("polar-v1", self.world.content_hash(), self._reach, self.N_BINS)
+        key = cache_key("polar-v2", self.world.content_hash(), self._reach, self.N_BINS, self.PVS_CELL)
         data = load_or_build("visibility", key, self._build_polar)
         self._tmin, self._tmax = data["tmin"], data["tmax"]
+        self._pvs = data["pvs"]
+        self._pvs_shape = tuple(int(v) for v in data["pvs_shape"])
+        pad = np.concatenate([self.lm_xy, [[1e9, 1e9]]], axis=0)
+        self._pvs_x = np.ascontiguousarray(pad[self._pvs, 0])  # (cells, Kc): one row gather per pose
+        self._pvs_y = np.ascontiguousarray(pad[self._pvs, 1])
 
     N_BINS = 2048
+    PVS_CELL = 0.1  # m, cell of the potentially-visible-set grid
 
     def _build_polar(self):
         nb = self.N_BINS
@@ -95,9 +101,47 @@ class LandmarkSensor:
         for l in range(L):  # one-off precompute, vectorised over rays and edges
             t[l] = _ray_cast(self.lm_xy[l], dirs, self._segs[self._occ_idx[l]], self._reach)
         a, c, b = t[:, 0:-1:2], t[:, 1::2], t[:, 2::2]
-        tmin = np.minimum(np.minimum(a, b), c)
-        tmax = np.maximum(np.maximum(a, b), c)
-        return {"tmin": tmin.astype(np.float32), "tmax": tmax.astype(np.float32)}
+        tmin = np.minimum(np.minimum(a, b), c).astype(np.float32)
+        tmax = np.maximum(np.maximum(a, b), c).astype(np.float32)
+        pvs, shape = self._build_pvs(tmax)
+        return {"tmin": tmin, "tmax": tmax, "pvs": pvs, "pvs_shape": np.array(shape)}
+
+    def _build_pvs(self, tmax):
+        """Potentially visible set per grid cell: the landmarks that some point of the cell may
+        see, whatever the heading (conservative: the cell's nearest distance to the landmark
+        against the greatest free distance over the polar bins the cell spans). visible() then
+        tests only these, never changing its answer. Returns (pvs (cells, Kc) ascending landmark
+        indices padded with L, (nx, ny))."""
+        b = self.world.bounds
+        c = self.PVS_CELL
+        nx = max(1, int(np.ceil((b[2] - b[0]) / c)))
+        ny = max(1, int(np.ceil((b[3] - b[1]) / c)))
+        gx, gy = np.meshgrid(b[0] + c * np.arange(nx), b[1] + c * np.arange(ny), indexing="ij")
+        x0, y0 = gx.ravel(), gy.ravel()  # cell lower corners, cell index = ix * ny + iy
+        corners = np.stack([np.stack([x0 + ox, y0 + oy], -1) for ox in (0, c) for oy in (0, c)], 1)
+        nb = self.N_BINS
+        L = len(self.lm_xy)
+        may = np.zeros((len(x0), L), dtype=bool)
+        for l in range(L):  # one-off precompute, vectorised over cells
+            lx, ly = self.lm_xy[l]
+            ddx = np.maximum(np.maximum(x0 - lx, 0.0), lx - (x0 + c))
+            ddy = np.maximum(np.maximum(y0 - ly, 0.0), ly - (y0 + c))
+            dmin = np.hypot(ddx, ddy)
+            ref = np.arctan2(y0 + c / 2 - ly, x0 + c / 2 - lx)
+            ang = ref[:, None] + angle_diff(np.arctan2(corners[..., 1] - ly, corners[..., 0] - lx), ref[:, None])
+            k = np.floor((ang + np.pi) * (nb / (2 * np.pi))).astype(np.int64)
+            lo, hi = k.min(axis=1), k.max(axis=1)
+            lo_m = np.mod(lo, nb)
+            hi_m = lo_m + (hi - lo)  # in [0, 2 nb): the doubled row below covers the wrap
+            best = _range_max(np.concatenate([tmax[l], tmax[l]]), lo_m, np.minimum(hi_m, 2 * nb - 1))
+            may[:, l] = (dmin <= self._reach) & ((dmin == 0.0) | (dmin <= best + 1e-6))
+        kc = max(1, int(may.sum(axis=1).max()))
+        pvs = np.full((len(x0), kc), L, dtype=np.int32)
+        cell, lm = np.nonzero(may)
+        counts = np.bincount(cell, minlength=len(x0))
+        slot = np.arange(len(cell)) - np.repeat(np.cumsum(counts) - counts, counts)
+        pvs[cell, slot] = lm
+        return pvs, (nx, ny)
 
     # ------------------------------------------------------------ the model
     def h(self, x, lm_xy):
@@ -153,19 +197,42 @@ class LandmarkSensor:
             return e, e.copy(), np.zeros((0, 2))
         for s in range(0, len(poses), chunk):
             p = poses[s:s + chunk]
-            dx = self.lm_xy[None, :, 0] - p[:, None, 0]
-            dy = self.lm_xy[None, :, 1] - p[:, None, 1]
-            r2 = dx * dx + dy * dy
-            n, l = np.nonzero(r2 <= rmax * rmax)
-            b = wrap_angle(np.arctan2(dy[n, l], dx[n, l]) - p[n, 2])
+            n, l, dx, dy, r2 = self._in_range(p, rmax)
+            b = wrap_angle(np.arctan2(dy, dx) - p[n, 2])
             keep = np.abs(b) <= fov
             n, l, b = n[keep], l[keep], b[keep]
-            r = np.sqrt(r2[n, l])
+            r = np.sqrt(r2[keep])
             clear = ~self._occluded(p[n, :2], l)
             out_n.append(n[clear] + s)
             out_l.append(l[clear])
             out_z.append(np.stack([r[clear], b[clear]], axis=-1))
         return np.concatenate(out_n), np.concatenate(out_l), np.concatenate(out_z)
+
+    def _in_range(self, p, rmax):
+        """(pose, landmark) pairs within rmax, ordered by pose then landmark, with the offsets
+        and squared range. Poses inside the bounds test only their cell's potentially visible
+        set; any other pose tests every landmark."""
+        pvs = getattr(self, "_pvs", None)
+        if pvs is not None and rmax <= self._reach:
+            b = self.world.bounds
+            nx, ny = self._pvs_shape
+            ix = np.floor((p[:, 0] - b[0]) / self.PVS_CELL)
+            iy = np.floor((p[:, 1] - b[1]) / self.PVS_CELL)
+            inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+            if inside.all():
+                cell = (ix * ny + iy).astype(np.int64)
+                dx = self._pvs_x[cell] - p[:, None, 0]  # (N, Kc)
+                dy = self._pvs_y[cell] - p[:, None, 1]
+                r2 = dx * dx + dy * dy
+                flat = np.flatnonzero(r2 <= rmax * rmax)
+                n = flat // pvs.shape[1]
+                l = pvs[cell[n], flat - n * pvs.shape[1]].astype(np.int64)
+                return n, l, dx.ravel()[flat], dy.ravel()[flat], r2.ravel()[flat]
+        dx = self.lm_xy[None, :, 0] - p[:, None, 0]
+        dy = self.lm_xy[None, :, 1] - p[:, None, 1]
+        r2 = dx * dx + dy * dy
+        n, l = np.nonzero(r2 <= rmax * rmax)
+        return n, l, dx[n, l], dy[n, l], r2[n, l]
 
     def _occluded(self, p0, lm_idx):
         """(P,) whether the ray p0[k] -> landmark lm_idx[k] crosses an occluding edge."""
@@ -241,6 +308,22 @@ def innovation(z, zhat):
     d = np.asarray(z, dtype=float) - zhat
     d[..., 1] = angle_diff(np.asarray(z)[..., 1], np.asarray(zhat)[..., 1])
     return d
+
+
+def _range_max(v, lo, hi):
+    """max(v[lo[i]:hi[i] + 1]) for every i, by a sparse table (O(n log n) build, O(1) query)."""
+    table = [v]
+    while (1 << len(table)) <= len(v):
+        prev, w = table[-1], 1 << (len(table) - 1)
+        table.append(np.maximum(prev[:-w], prev[w:]))
+    length = hi - lo + 1
+    j = np.floor(np.log2(np.maximum(length, 1))).astype(np.int64)
+    out = np.empty(len(lo), dtype=v.dtype)
+    for level in np.unique(j):
+        sel = j == level
+        t = table[level]
+        out[sel] = np.maximum(t[lo[sel]], t[hi[sel] - (1 << level) + 1])
+    return out
 
 
 def _ray_cast(origin, dirs, segs, reach):
