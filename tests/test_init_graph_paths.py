@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -28,14 +30,33 @@ def _nearest(b, truth):
     return np.hypot(*(b.means[k, :2] - truth[:2])), abs(angle_diff(b.means[k, 2], truth[2]))
 
 
-@pytest.mark.parametrize("seed", [0, pytest.param(2, marks=pytest.mark.xfail(
-    strict=True, reason="known bug, issue 2 open: the true mode is lost while turning in place after the settle"))])
-def test_initialization_gives_one_mode_per_room_from_the_authors_start(maze, cfg, seed):
-    b, truth = _settle(maze, cfg, np.array([0.38, 3.1, 1.57]), seed)
-    assert len(b) == 8, f"replay: _settle(maze, cfg, {truth.tolist()}, seed={seed})"
+def _rooms(b, link=0.35):
+    """Number of places the modes occupy (modes closer than ``link`` are one place)."""
+    from scipy.cluster.hierarchy import fcluster, linkage
+    if len(b) == 1:
+        return 1
+    return len(set(fcluster(linkage(b.means[:, :2], "single"), link, "distance")))
+
+
+def test_paper_initialization_gives_one_mode_per_room_from_the_authors_start(maze, cfg):
+    # the paper's initialization: the still robot's scans at full strength
+    paper = dataclasses.replace(cfg, init=dataclasses.replace(cfg.init, likelihood_temper=1.0))
+    b, truth = _settle(maze, paper, np.array([0.38, 3.1, 1.57]), 0)
+    assert len(b) == 8, f"replay: _settle(maze, paper, {truth.tolist()}, seed=0)"
     # one per room: the eight rooms' centres are >= 0.7 m apart
     d = np.hypot(*(b.means[:, None, :2] - b.means[None, :, :2]).transpose(2, 0, 1))
     assert (d + np.eye(8) * 10).min() > 0.7
+    e, h = _nearest(b, truth)
+    assert e < 0.1 and h < 0.1
+    b.check_invariants()
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_default_initialization_keeps_every_room_and_the_truth(maze, cfg, seed):
+    # the default (tempered) initialization may keep two modes in a room; never loses one
+    b, truth = _settle(maze, cfg, np.array([0.38, 3.1, 1.57]), seed)
+    assert 8 <= len(b) <= cfg.init.max_modes_to_plan
+    assert _rooms(b) == 8
     e, h = _nearest(b, truth)
     assert e < 0.1 and h < 0.1
     b.check_invariants()

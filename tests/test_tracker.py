@@ -13,7 +13,7 @@ P0 = np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2])
 def _setup(landmarks, model="detection"):
     w = world_from_dict({"bounds": [0, 0, 10, 4], "landmarks": [{"id": i, "x": x, "y": y} for i, x, y in landmarks]})
     s = LandmarkSensor(w)
-    return w, s, MultiHypothesisTracker(UnicycleModel(w.motion), s, TrackerConfig(weight_model=model))
+    return w, s, MultiHypothesisTracker(UnicycleModel(w.motion), s, TrackerConfig(weight_model=model, likelihood_temper=1.0))
 
 
 def _belief(means):
@@ -113,3 +113,17 @@ def test_localized_criterion():
     assert b.is_localized(0.99)
     b2 = GaussianMixtureBelief(np.zeros((2, 3)), np.stack([P0, P0]), np.log([0.98, 0.02]), np.zeros(2))
     assert not b2.is_localized(0.99)
+
+
+def test_likelihood_temper_scales_the_weight_update():
+    # one scan's log-likelihood ratio between two modes scales with the temper exponent
+    ratios = []
+    for temper in (1.0, 0.3):
+        w, s, tr = _setup([(1, 2.0, 1.0), (2, 2.0, 1.3), (3, 2.0, 0.7)])
+        tr = MultiHypothesisTracker(tr.motion, s, TrackerConfig(likelihood_temper=temper))
+        truth = np.array([1.0, 1.0, 0.0])
+        b = GaussianMixtureBelief.uniform(np.array([truth, truth + [0.05, 0.0, 0.03]]), np.diag([1e-3, 1e-3, 1e-3]))
+        nb, _ = tr.update_only(b, s.observe(truth), merge=False)
+        ratios.append(nb.log_weights[0] - nb.log_weights[1])
+    assert ratios[0] > 0
+    assert ratios[1] == pytest.approx(0.3 * ratios[0], rel=1e-6)

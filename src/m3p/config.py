@@ -108,6 +108,19 @@ class TrackerConfig(_Validated):
     clutter_rate: float = 0.02  # expected unexplained detections per step
     edge_range: float = 0.06  # m: softness of the range limit, added to the predicted std
     edge_bearing: float = math.radians(2.0)  # rad: likewise at the field-of-view edge
+    # occlusion edges are soft too: a landmark is tested from the mode's mean and from points
+    # shifted sideways by 2 position std (at least this, at most 0.1 m); a mode 1 mm from the
+    # truth must not call a landmark grazing a wall's end clutter (measured: seed 11 lost so)
+    edge_occlusion: float = 0.01  # m
+    # the weight update scores matched pairs with k S instead of S (the EKF update keeps S):
+    # estimation errors persist from step to step, so per-step likelihoods are not independent
+    # and unscaled they drive identical hypotheses apart at random
+    weight_cov_inflation: float = 1.0
+    # exponent on each scan's likelihood in the weight update (a power likelihood): the
+    # per-scan likelihoods are not independent (estimation errors persist from step to step),
+    # and at full strength they drive mirror-image hypotheses apart at random until the true
+    # one is pruned. Measured on maze seeds 1-30: 1.0 -> 23/30 correct, 0.3 -> 27/30.
+    likelihood_temper: float = 0.3
     iekf_iterations: int = 3  # relinearisations of the measurement update (1 = plain EKF)
     merge_mahalanobis: float = 1.0  # merge two modes whose squared distance is below this
     localized_weight: float = 0.99  # localized: one mode with weight >= this (paper)
@@ -121,6 +134,9 @@ class TrackerConfig(_Validated):
         "clutter_rate": dict(lo=0, lo_open=True),
         "edge_range": dict(lo=0),
         "edge_bearing": dict(lo=0),
+        "edge_occlusion": dict(lo=0),
+        "weight_cov_inflation": dict(lo=1),
+        "likelihood_temper": dict(lo=0, lo_open=True, hi=1),
         "merge_mahalanobis": dict(lo=0),
         "localized_weight": dict(lo=0.5, hi=1, hi_open=True),
         "iekf_iterations": dict(lo=1, hi=20, integer=True),
@@ -144,7 +160,14 @@ class InitConfig(_Validated):
     min_landmarks: int = 2  # turn in place until this many landmarks were seen (and modes few)
     max_modes_to_plan: int = 12  # keep turning in place while more modes than this remain
     max_turn_steps: int = 210  # at most this many in-place turning steps (one full turn)
+    # one view of one wall leaves heading and sideways position trading off (errors of 0.1 m
+    # and 0.14 rad seen); 0.03 / 0.03 turns until that is gone (36/36 init poses within
+    # 0.1 m / 0.1 rad) but measured worse end to end (24/30 vs 27/30 on maze seeds 1-30)
     max_heading_std: float = 0.5  # rad: keep turning while a mode's heading is less sure than this
+    max_position_std: float = 1.0  # m: keep turning while a mode's position is less sure than this
+    # exponent on the scans' likelihood during initialization; full strength (the paper) gave
+    # 24/30 on maze seeds 1-30, the tracker's tempered 0.3 gave 27/30
+    likelihood_temper: float = 0.3
 
     SECTION = "init"
     RANGES = {
@@ -158,6 +181,8 @@ class InitConfig(_Validated):
         "max_modes_to_plan": dict(lo=1, integer=True),
         "max_turn_steps": dict(lo=0, integer=True),
         "max_heading_std": dict(lo=0, lo_open=True),
+        "max_position_std": dict(lo=0, lo_open=True),
+        "likelihood_temper": dict(lo=0, lo_open=True, hi=1),
     }
 
 

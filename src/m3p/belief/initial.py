@@ -37,7 +37,7 @@ def stationary_settle(belief, tracker, scans, cfg: InitConfig):
     stable = 0
     n = 0
     for det in scans:
-        belief, _ = tracker.update_only(belief, det)
+        belief, _ = tracker.update_only(belief, det, temper=cfg.likelihood_temper)
         n += 1
         stable = stable + 1 if len(belief) == history[-1] else 0
         history.append(len(belief))

@@ -45,15 +45,16 @@ class MultiHypothesisTracker:
         self.log_clutter = np.log(cfg.clutter_rate / (sc.max_range * 2.0 * sc.half_fov))
 
     # --------------------------------------------------------------- single belief
-    def step(self, belief: GaussianMixtureBelief, u, det: Detections, merge: bool = True):
-        """Predict with control u (2,), update with one scan; prune and merge. Returns
-        (new belief, StepInfo)."""
+    def step(self, belief: GaussianMixtureBelief, u, det: Detections, merge: bool = True,
+             temper: float | None = None):
+        """Predict with control u (2,), update with one scan; prune and merge. ``temper``
+        overrides cfg.likelihood_temper. Returns (new belief, StepInfo)."""
         M = len(belief)
         ids = det.ids[None, :]
         z = det.z[None, :, :]
         means, covs, lw, beta, alive, aux = self.step_batch(
             belief.means[None], belief.covs[None], belief.log_weights[None], belief.beta[None],
-            np.ones((1, M), dtype=bool), np.asarray(u, dtype=float)[None], ids, z)
+            np.ones((1, M), dtype=bool), np.asarray(u, dtype=float)[None], ids, z, temper=temper)
         keep = alive[0]
         info = StepInfo(pruned=[int(i) for i in belief.ids[~keep]], n_matched=aux["n_match"][0],
                         n_predicted=aux["n_pred"][0], inconsistent=bool(aux["inconsistent"][0]),
@@ -63,10 +64,11 @@ class MultiHypothesisTracker:
             mu, P, l, bt, mid, info.merged = merge_modes(mu, P, l, bt, self.cfg.merge_mahalanobis, mid)
         return GaussianMixtureBelief(mu, P, l, bt, mid), info
 
-    def update_only(self, belief: GaussianMixtureBelief, det: Detections, merge: bool = True):
+    def update_only(self, belief: GaussianMixtureBelief, det: Detections, merge: bool = True,
+                    temper: float | None = None):
         """Measurement update without motion (u = 0 gives f = identity, Q = the model's noise at
         rest; used by the stationary initialization)."""
-        return self.step(belief, np.zeros(2), det, merge=merge)
+        return self.step(belief, np.zeros(2), det, merge=merge, temper=temper)
 
     # --------------------------------------------------------------- batched core
     def predict(self, means, covs, u):
@@ -81,7 +83,7 @@ class MultiHypothesisTracker:
         covs = 0.5 * (covs + np.swapaxes(covs, -1, -2))  # symmetrise against round-off
         return means, covs
 
-    def step_batch(self, means, covs, log_w, beta, alive, u, det_ids, det_z):
+    def step_batch(self, means, covs, log_w, beta, alive, u, det_ids, det_z, temper: float | None = None):
         """One predict + update + prune over B independent mixtures.
 
         u (B, 2); det_ids (B, D) with -1 padding; det_z (B, D, 2). Returns
@@ -100,11 +102,13 @@ class MultiHypothesisTracker:
         # just outside a mode's field of view may well be inside the robot's
         th_std = float(np.sqrt(fP[flat, 2, 2].max())) if len(flat) else 0.0
         bmargin = cfg.edge_bearing + min(3.0 * th_std, np.radians(15.0))
-        pi, pl, zhat = self.sensor.visible(fm[flat], range_margin=cfg.edge_range, bearing_margin=bmargin)
+        pos_std = np.sqrt(np.maximum(fP[flat, 0, 0], fP[flat, 1, 1]))
+        shift = np.clip(2.0 * pos_std, cfg.edge_occlusion, 0.1)
+        pi, pl, zhat, clear = self.sensor.visible_soft(fm[flat], cfg.edge_range, bmargin, shift)
         pf = flat[pi]  # flat mode index of each predicted pair
         pb = pf // M
         sc = self.sensor.cfg
-        hard = (zhat[:, 0] <= sc.max_range) & (np.abs(zhat[:, 1]) <= sc.half_fov)
+        hard = (zhat[:, 0] <= sc.max_range) & (np.abs(zhat[:, 1]) <= sc.half_fov) & (clear >= 0.5)
         lm_ids = self.sensor.lm_ids[pl]
         D = det_ids.shape[1]
         n_det = (det_ids >= 0).sum(axis=1)  # (B,)
@@ -117,7 +121,7 @@ class MultiHypothesisTracker:
         # observation N(zhat, S), that the landmark is inside range and field of view
         sr = np.hypot(np.sqrt(S[:, 0, 0]), cfg.edge_range)
         sb = np.hypot(np.sqrt(S[:, 1, 1]), cfg.edge_bearing)
-        pd = cfg.p_detect * ndtr((sc.max_range - zhat[:, 0]) / sr) * ndtr((sc.half_fov - np.abs(zhat[:, 1])) / sb)
+        pd = cfg.p_detect * clear * ndtr((sc.max_range - zhat[:, 0]) / sr) * ndtr((sc.half_fov - np.abs(zhat[:, 1])) / sb)
         # S is 2x2 symmetric: determinant and quadratic form in closed form (batched
         # np.linalg on 10^5 tiny matrices costs more than the arithmetic)
         sa, sb_, sc_ = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
@@ -136,11 +140,12 @@ class MultiHypothesisTracker:
 
         # ---- log-likelihood of the scan for every mode
         if cfg.weight_model == "detection":
-            logdetS = np.log(detS)
+            k_inf = cfg.weight_cov_inflation
+            logdetS = np.log(detS) + 2.0 * np.log(k_inf)
             matched = np.zeros(len(pf), dtype=bool)
             matched[k_idx] = True
             ll_pair = np.where(matched, 0.0, np.log1p(-np.minimum(pd, 1 - 1e-12)))
-            lN = -0.5 * d2[k_idx, d_idx] - LOG_2PI - 0.5 * logdetS[k_idx]
+            lN = -0.5 * d2[k_idx, d_idx] / k_inf - LOG_2PI - 0.5 * logdetS[k_idx]
             # a matched detection is explained by the landmark or, if likelier, by clutter
             ll_pair[k_idx] = np.maximum(np.log(np.maximum(pd[k_idx], 1e-300)) + lN,
                                         np.log1p(-pd[k_idx]) + self.log_clutter)
@@ -159,7 +164,8 @@ class MultiHypothesisTracker:
         if cfg.weight_model == "paper":
             ll = ll - np.where(diverged, alpha * beta * cfg.kappa, 0.0)
 
-        ll = np.where(alive, ll, -np.inf)
+        temper = cfg.likelihood_temper if temper is None else temper
+        ll = np.where(alive, temper * ll, -np.inf)
         max_ll = ll.max(axis=1)
         best_matches = np.where(alive, n_match, 0).max(axis=1)
         inconsistent = (n_det >= 2) & (best_matches == 0)
@@ -177,7 +183,7 @@ class MultiHypothesisTracker:
         alive = alive & self._survivors(log_w, alive)
         log_w = np.where(alive, log_w, -np.inf)
         log_w = log_w - logsumexp(log_w, axis=1, keepdims=True)
-        aux = {"n_pred": n_pred, "n_match": n_match, "inconsistent": inconsistent, "max_loglik": max_ll}
+        aux = {"n_pred": n_pred, "n_match": n_match, "inconsistent": inconsistent, "max_loglik": max_ll, "ll": ll}
         return means, covs, log_w, beta, alive, aux
 
     def _survivors(self, log_w, alive):

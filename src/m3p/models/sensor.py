@@ -188,13 +188,25 @@ class LandmarkSensor:
         [range, bearing]. The margins widen the range and field of view (the tracker uses them
         for its soft detection edge); occlusion is exact.
         """
+        n, l, z, _ = self._visible(poses, range_margin, bearing_margin, None, chunk)
+        return n, l, z
+
+    def visible_soft(self, poses, range_margin: float, bearing_margin: float, shift):
+        """As :meth:`visible` with a soft occlusion edge for uncertain poses: each pair is also
+        tested from the pose moved sideways (across the line of sight) by +-shift[n] metres.
+        Returns (pose_idx, lm_idx, z, clear) with clear = 0.5 (seen from the pose) + 0.25 per
+        shifted point it is seen from; pairs seen from none are left out."""
+        return self._visible(poses, range_margin, bearing_margin, np.asarray(shift, dtype=float), 4096)
+
+    def _visible(self, poses, range_margin, bearing_margin, shift, chunk):
         poses = np.atleast_2d(np.asarray(poses, dtype=float))
         out_n, out_l, out_z = [], [], []
         rmax = self.cfg.max_range + range_margin
         fov = self.cfg.half_fov + bearing_margin
+        out_c = []
         if len(self.lm_xy) == 0:
             e = np.zeros(0, dtype=np.int64)
-            return e, e.copy(), np.zeros((0, 2))
+            return e, e.copy(), np.zeros((0, 2)), np.zeros(0)
         for s in range(0, len(poses), chunk):
             p = poses[s:s + chunk]
             n, l, dx, dy, r2 = self._in_range(p, rmax)
@@ -202,11 +214,18 @@ class LandmarkSensor:
             keep = np.abs(b) <= fov
             n, l, b = n[keep], l[keep], b[keep]
             r = np.sqrt(r2[keep])
-            clear = ~self._occluded(p[n, :2], l)
-            out_n.append(n[clear] + s)
-            out_l.append(l[clear])
-            out_z.append(np.stack([r[clear], b[clear]], axis=-1))
-        return np.concatenate(out_n), np.concatenate(out_l), np.concatenate(out_z)
+            clear = 0.5 * ~self._occluded(p[n, :2], l)
+            if shift is not None:
+                # unit normal to the line of sight, scaled by each pose's shift
+                nrm = np.stack([-dy[keep], dx[keep]], axis=-1) / np.maximum(r, 1e-9)[:, None]
+                off = nrm * shift[s + n, None]
+                clear = clear + 0.25 * ~self._occluded(p[n, :2] + off, l) + 0.25 * ~self._occluded(p[n, :2] - off, l)
+            ok = clear > 0
+            out_n.append(n[ok] + s)
+            out_l.append(l[ok])
+            out_z.append(np.stack([r[ok], b[ok]], axis=-1))
+            out_c.append(clear[ok])
+        return np.concatenate(out_n), np.concatenate(out_l), np.concatenate(out_z), np.concatenate(out_c)
 
     def _in_range(self, p, rmax):
         """(pose, landmark) pairs within rmax, ordered by pose then landmark, with the offsets
