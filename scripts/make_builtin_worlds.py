@@ -1,7 +1,8 @@
 """Regenerate the built-in worlds shipped in src/m3p/world/data.
 
 maze.yaml is converted from ../shared/worlds/edpl_maze.json (the authors' SetupM3PExp1.xml);
-four_rooms.yaml is the paper's Fig. 1 scenario, generated here. Run from the repository root:
+four_rooms.yaml is the paper's Fig. 1 scenario, generated here; office.yaml comes from
+m3p.world.generate.office_world. Run from the repository root:
     python scripts/make_builtin_worlds.py [path/to/edpl_maze.json]
 """
 
@@ -97,6 +98,10 @@ def main():
     (OUT / "maze.yaml").write_text(head + "# Source: the authors' SetupM3PExp1.xml via shared/worlds/edpl_maze.json\n"
                                    + yaml.safe_dump(mz, sort_keys=False, default_flow_style=None))
     (OUT / "four_rooms.yaml").write_text(head + yaml.safe_dump(four_rooms(), sort_keys=False, default_flow_style=None))
+    sys.path.insert(0, str(OUT.parents[2]))
+    from m3p.world.generate import office_world
+
+    (OUT / "office.yaml").write_text(head + yaml.safe_dump(office_world(), sort_keys=False, default_flow_style=None))
 
 
 if __name__ == "__main__":

@@ -18,7 +18,8 @@ import os
 import sys
 from pathlib import Path
 
-from .errors import M3PError
+from .errors import ConfigError, M3PError
+from .sim.runner import PLANNERS
 
 DEMO_POSE = (3.4, 0.6, -1.57)
 
@@ -65,7 +66,8 @@ def build_parser():
     r.add_argument("--seed", type=_seed, default=0, help="one seed for the whole episode (default 0)")
     r.add_argument("--true-pose", type=_finite, nargs=3, metavar=("X", "Y", "THETA"),
                    help="the true start pose (m, m, rad); default: drawn from free space by the seed")
-    r.add_argument("--planner", default="m3p", choices=["m3p"], help="motion planner (default m3p)")
+    r.add_argument("--planner", default="m3p", choices=list(PLANNERS),
+                   help="motion planner (default m3p; the others are the baselines of `m3p bench`)")
     r.add_argument("--path-planner", default="grid", choices=["grid", "rrtstar"],
                    help="candidate trajectories: grid search (default) or OMPL RRT*")
     r.add_argument("--weight-model", default="detection", choices=["detection", "paper"],
@@ -81,6 +83,27 @@ def build_parser():
     s = sub.add_parser("show", help="draw a world")
     s.add_argument("world")
     s.add_argument("--out", type=Path, required=True)
+    b = sub.add_parser("bench", help="many kidnappings, every planner; resumable; report in DIR")
+    b.add_argument("worlds", nargs="+", metavar="WORLD")
+    b.add_argument("--planners", default="m3p,random,spin,greedy,entropy",
+                   help="comma list (default m3p,random,spin,greedy,entropy)")
+    b.add_argument("--seeds", required=True, help="A:B (half-open range) or a comma list")
+    b.add_argument("--workers", type=int, default=1, help="processes for --executor local (default 1)")
+    b.add_argument("--executor", choices=["local", "dask"], default="local")
+    b.add_argument("--scheduler", help="Dask scheduler address for --executor dask")
+    b.add_argument("--max-time", type=_positive, default=300.0, help="simulated seconds per episode")
+    b.add_argument("--out", type=Path, required=True)
+    b.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    rp = sub.add_parser("report", help="rebuild DIR/report.md and plots from DIR/episodes.jsonl")
+    rp.add_argument("dir", type=Path)
+    rp.add_argument("--json", action="store_true")
+    wg = sub.add_parser("world", help="generate a world file")
+    wsub = wg.add_subparsers(dest="kind", required=True, parser_class=_Parser)
+    rooms = wsub.add_parser("rooms", help="a grid of identical rooms with a few unique markers")
+    rooms.add_argument("--rows", type=int, required=True)
+    rooms.add_argument("--cols", type=int, required=True)
+    rooms.add_argument("--seed", type=_seed, default=0)
+    rooms.add_argument("--out", type=Path, required=True)
     f = sub.add_parser("perf", help="speed benchmarks (medians), as JSON with --json")
     f.add_argument("--json", action="store_true")
     f.add_argument("--repeats", type=int, default=3)
@@ -122,6 +145,33 @@ def _dispatch(args):
 
         res = run_perf(repeats=max(1, args.repeats), log=lambda s: print(s, file=sys.stderr, flush=True))
         print(json.dumps(res, indent=None if args.json else 2))
+        return 0
+    if args.cmd == "bench":
+        from .bench import parse_seeds, run_bench
+        from .report import bench_json, write_report
+
+        planners = [p.strip() for p in args.planners.split(",") if p.strip()]
+        recs = run_bench(args.worlds, planners, parse_seeds(args.seeds), args.out, workers=args.workers,
+                         executor=args.executor, scheduler=args.scheduler, max_time=args.max_time)
+        cmd = "m3p " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("m3p") else None
+        stats = write_report(args.out, command=cmd)
+        print(json.dumps(bench_json(stats)) if args.json else f"{len(recs)} episodes; wrote {args.out}/report.md")
+        return 0
+    if args.cmd == "report":
+        from .report import bench_json, write_report
+
+        if not (args.dir / "episodes.jsonl").exists():
+            raise ConfigError(f"{args.dir}: no episodes.jsonl here")
+        stats = write_report(args.dir)
+        print(json.dumps(bench_json(stats)) if args.json else f"wrote {args.dir}/report.md")
+        return 0
+    if args.cmd == "world":
+        from .world.generate import rooms_world, write_world
+
+        if not (1 <= args.rows <= 20 and 1 <= args.cols <= 20):
+            raise ConfigError("--rows and --cols: must be between 1 and 20")
+        write_world(rooms_world(args.rows, args.cols, seed=args.seed), args.out)
+        print(f"wrote {args.out}")
         return 0
     if args.cmd == "demo":
         return _run(world_spec="maze", seed=0, true_pose=DEMO_POSE, planner="m3p", path_planner="grid",

@@ -27,6 +27,7 @@ class Evaluation:
     expected_time: np.ndarray  # (C,) s, expected rollout duration
     removed: np.ndarray  # (C, M) modes removed with truth j
     steps: int  # time steps simulated
+    final_entropy: np.ndarray  # (C, M) entropy (nats) of the mode weights at the rollout's end
 
 
 def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, world, *,
@@ -74,5 +75,7 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     exp_time = (steps_used.reshape(C, M) * dt) @ w
     score = (removed - penalty) @ w - time_weight * exp_time
     coll = (collided_at.reshape(C, M) > 0) @ w
+    wf = np.where(alive, np.exp(log_w), 0.0)
+    ent = -(wf * np.log(np.where(wf > 0, wf, 1.0))).sum(axis=1).reshape(C, M)
     return Evaluation(score=score, gain=gain, collision_prob=coll, expected_time=exp_time,
-                      removed=removed, steps=t)
+                      removed=removed, steps=t, final_entropy=ent)

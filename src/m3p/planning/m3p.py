@@ -103,22 +103,31 @@ class M3PPlanner:
 
     def needs_replan(self, policy, belief, ids_at_plan) -> str:
         """Alg. 1's break conditions; returns the reason, or '' to keep going."""
-        if policy is None:
-            return "start"
-        if policy.finished:
-            return "policy finished" if policy.kind == "path" else "fallback done"
-        if len(belief) != len(ids_at_plan) or not np.array_equal(np.sort(belief.ids), np.sort(ids_at_plan)):
-            return "modes changed"
-        if policy.kind == "path" and policy.steps >= policy.horizon_steps:
-            return "horizon"
-        if getattr(policy, "after_collision_replan", False):
-            return ""  # replanned for this once already: the new plan priced collisions in
-        us = policy.preview(belief, self.motion, self.cfg.collision_check_steps)
-        if len(us):
-            watch = (belief.weights > self.tracker.cfg.delta_w) & ~self.world.in_collision(belief.means)
-            x = belief.means[watch]
-            for u in us:
-                x = self.motion.f(x, np.broadcast_to(u, (len(x), 2)))
-                if self.world.in_collision(x).any():
-                    return "expected collision"
-        return ""
+        return replan_reason(policy, belief, ids_at_plan, self.motion, self.world, self.tracker.cfg.delta_w,
+                             self.cfg.collision_check_steps)
+
+
+def replan_reason(policy, belief, ids_at_plan, motion, world, delta_w, check_steps, on_mode_change=True) -> str:
+    """Alg. 1's break conditions, shared by every planner: no policy yet, the policy finished,
+    the modes changed, the horizon passed, or a live mode is expected to hit an obstacle within
+    ``check_steps`` steps. Returns the reason, or '' to keep going."""
+    if policy is None:
+        return "start"
+    if policy.finished:
+        return "policy finished" if policy.kind == "path" else "fallback done" if policy.kind == "spin" else "done"
+    if on_mode_change and (len(belief) != len(ids_at_plan) or not np.array_equal(np.sort(belief.ids),
+                                                                                  np.sort(ids_at_plan))):
+        return "modes changed"
+    if policy.kind == "path" and policy.steps >= policy.horizon_steps:
+        return "horizon"
+    if getattr(policy, "after_collision_replan", False):
+        return ""  # replanned for this once already: the new plan priced collisions in
+    us = policy.preview(belief, motion, check_steps)
+    if len(us):
+        watch = (belief.weights > delta_w) & ~world.in_collision(belief.means)
+        x = belief.means[watch]
+        for u in us:
+            x = motion.f(x, np.broadcast_to(u, (len(x), 2)))
+            if world.in_collision(x).any():
+                return "expected collision"
+    return ""

@@ -192,6 +192,14 @@ class GridPlanner:
         iy = int(np.clip((xy[1] - g.origin[1]) / g.res, 0, g.ny - 1))
         return ix * g.ny + iy
 
+    def cells(self, xy):
+        """Vectorised :meth:`cell` for (N, >=2) points."""
+        g = self.grid
+        xy = np.asarray(xy, dtype=float)
+        ix = np.clip(((xy[:, 0] - g.origin[0]) / g.res).astype(np.int64), 0, g.nx - 1)
+        iy = np.clip(((xy[:, 1] - g.origin[1]) / g.res).astype(np.int64), 0, g.ny - 1)
+        return ix * g.ny + iy
+
     def from_start(self, start):
         """Dijkstra from start: (distances to every cell, predecessors, start used, prefix)."""
         from scipy.sparse.csgraph import dijkstra

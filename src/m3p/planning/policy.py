@@ -142,21 +142,65 @@ class PathPolicy:
         return np.array(out)
 
 
-class SpinPolicy:
-    """The safe fallback: turn in place (safe for every hypothesis of a disc robot)."""
+class ConstantPolicy:
+    """A fixed control for a number of steps (open loop)."""
 
-    kind = "spin"
+    kind = "constant"
     mode_id = -1
 
-    def __init__(self, turn_rate: float, steps: int):
-        self.turn_rate = turn_rate
-        self.steps_left = steps
-        self.finished = steps <= 0
+    def __init__(self, u, steps: int):
+        self.u = np.asarray(u, dtype=float)
+        self.steps_left = int(steps)
+        self.finished = self.steps_left <= 0
 
     def control(self, belief):
         self.steps_left -= 1
         self.finished = self.steps_left <= 0
-        return np.array([0.0, self.turn_rate])
+        return self.u.copy()
 
     def preview(self, belief, motion, steps):
-        return np.tile([0.0, self.turn_rate], (min(steps, max(self.steps_left, 0)), 1))
+        return np.tile(self.u, (min(steps, max(self.steps_left, 0)), 1))
+
+
+class SpinPolicy(ConstantPolicy):
+    """The safe fallback: turn in place (safe for every hypothesis of a disc robot)."""
+
+    kind = "spin"
+
+    def __init__(self, turn_rate: float, steps: int):
+        super().__init__([0.0, turn_rate], steps)
+        self.turn_rate = turn_rate
+
+
+class SequencePolicy:
+    """Policies one after another (a waypoint then a turn in place; a spin then a back-up)."""
+
+    kind = "sequence"
+
+    def __init__(self, parts):
+        self.parts = list(parts)
+        self.k = 0
+        self.steps = 0
+        self.horizon_steps = 10 ** 9
+        self.finished = not self.parts
+
+    @property
+    def mode_id(self):
+        return self.parts[min(self.k, len(self.parts) - 1)].mode_id
+
+    def control(self, belief):
+        while self.k < len(self.parts) and self.parts[self.k].finished:
+            self.k += 1
+        if self.k >= len(self.parts):
+            self.finished = True
+            return np.zeros(2)
+        u = self.parts[self.k].control(belief)
+        self.steps += 1
+        self.finished = self.k == len(self.parts) - 1 and self.parts[self.k].finished
+        return u
+
+    def preview(self, belief, motion, steps):
+        k = self.k
+        while k < len(self.parts) and self.parts[k].finished:
+            k += 1
+        return self.parts[k].preview(belief, motion, steps) if k < len(self.parts) else np.zeros((0, 2))

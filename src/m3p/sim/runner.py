@@ -34,6 +34,7 @@ class EpisodeOptions:
     out_dir: Path | None = None
     progress: object = None  # callable(str) for one line per replan, or None
     use_cache: bool = True
+    oracle: bool = False  # also compute the oracle bound (summary keys oracle_time_s, oracle_ratio)
 
 
 @dataclass
@@ -43,7 +44,7 @@ class Episode:
     decisions: list = field(default_factory=list)
 
 
-PLANNERS = ("m3p",)
+PLANNERS = ("m3p", "random", "spin", "greedy", "entropy")
 
 
 def make_planner(name, world, sensor, motion, tracker, cfg: Config, path_planner="grid", use_cache=True):
@@ -52,6 +53,12 @@ def make_planner(name, world, sensor, motion, tracker, cfg: Config, path_planner
 
         return M3PPlanner(world, sensor, motion, tracker, cfg.planner, cfg.graph, path_planner=path_planner,
                           use_cache=use_cache)
+    from ..planning import baselines as bl
+
+    classes = {"random": bl.RandomWaypointPlanner, "spin": bl.SpinBackupPlanner, "greedy": bl.GreedyUniquePlanner,
+               "entropy": bl.EntropyPlanner}
+    if name in classes:
+        return classes[name](world, sensor, motion, tracker, cfg.planner, cfg.graph, use_cache=use_cache)
     raise ConfigError(f"planner must be one of {', '.join(PLANNERS)}, got {name!r}")
 
 
@@ -80,6 +87,13 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
     robot = TrueRobot(world, motion, sensor, truth, streams)
     belief, t, init_info = initialize(world, cfg, tracker, robot, log)
     initial_modes = len(belief)
+    oracle_s = None
+    if opt.oracle:
+        from ..planning.oracle import oracle_tools, oracle_travel_time
+
+        graph, grid = oracle_tools(world, sensor, cfg)
+        travel = oracle_travel_time(world, sensor, world.motion, graph, grid, belief, robot.pose)
+        oracle_s = None if travel is None else round(t + travel, 6)
     log.event(t, "init", modes=initial_modes, means=belief.means, weights=belief.weights, ids=belief.ids, **init_info)
     say(f"t={t:6.1f}s init: {init_info['prior_modes']} prior modes -> {initial_modes} after "
         f"{init_info['updates']} scans and {init_info['turn_steps']} turning steps")
@@ -108,7 +122,8 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
             best = d.candidates[d.chosen] if d.chosen >= 0 else None
             say(f"t={t:6.1f}s replan ({reason}): {len(belief)} modes, "
                 + (f"candidate {d.chosen} of {len(d.candidates)} (mode {best['mode_id']}), score {best['score']:.3f}"
-                   if best else f"fallback: {d.fallback}") + f", {d.wall_s:.2f}s")
+                   if best else f"fallback: {d.fallback}" if d.fallback else f"{planner.name} motion")
+                + f", {d.wall_s:.2f}s")
         u = motion.clip_controls(policy.control(belief))
         hit, step_len = robot.move(u)
         if hit:
@@ -155,6 +170,10 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
         "wall_s": round(time.perf_counter() - wall0, 6),
         "sim_time_s": round(t, 6),
     }
+    if opt.oracle:
+        # the bound: initialization, then the shortest travel to a pose that tells the truth apart
+        summary["oracle_time_s"] = oracle_s
+        summary["oracle_ratio"] = (round(t / oracle_s, 6) if localized and oracle_s else None)
     log.close()
     if out:
         log.save(out / "log.npz", world)
@@ -213,14 +232,15 @@ def initialize(world, cfg, tracker, robot, log=None):
 
     def unsure(b):
         return (len(b) > ic.max_modes_to_plan or seen < ic.min_landmarks
-                or float(np.sqrt(b.covs[:, 2, 2].max())) > ic.max_heading_std)
+                or float(np.sqrt(b.covs[:, 2, 2].max())) > ic.max_heading_std
+                or float(np.sqrt(b.covs[:, [0, 1], [0, 1]].max())) > ic.max_position_std)
 
     u = np.array([0.0, 0.5 * world.motion.max_turn_rate])  # turning in place cannot collide
     while unsure(belief) and turn < ic.max_turn_steps:
         robot.move(u)
         det = robot.scan()
         seen += len(det)
-        belief, _ = tracker.step(belief, u, det)
+        belief, _ = tracker.step(belief, u, det, temper=ic.likelihood_temper)
         t += dt
         turn += 1
         if log is not None:

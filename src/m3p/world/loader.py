@@ -30,7 +30,7 @@ SENSOR_KEYS = {  # file key -> (config field, degrees?)
 }
 MOTION_KEYS = {k: (k, False) for k in (
     "dt", "max_speed", "max_turn_rate", "speed_std", "speed_std_growth", "turn_rate_std", "turn_rate_std_growth")}
-BUILTIN = {"maze": "maze.yaml", "four-rooms": "four_rooms.yaml"}
+BUILTIN = {"maze": "maze.yaml", "four-rooms": "four_rooms.yaml", "office": "office.yaml"}
 
 
 def builtin_worlds() -> dict:

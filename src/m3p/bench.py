@@ -1,0 +1,178 @@
+"""`m3p bench`: many kidnappings, every planner, one machine or a Dask cluster (issue 3).
+
+Every finished episode is appended at once to DIR/episodes.jsonl (the summary of `m3p run
+--json`, which already names the world and the planner, plus the oracle bound and the replans'
+(modes, wall time)); running the same command again skips what is there, so an interrupted
+benchmark loses nothing. A failing episode is recorded with its error and never stops the
+others. Seeds fix the kidnapped pose: every planner gets the same poses.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+import traceback
+from pathlib import Path
+
+from .errors import ConfigError
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'A:B' (half-open) or '1,5,9'."""
+    text = text.strip()
+    try:
+        if ":" in text:
+            a, b = text.split(":")
+            seeds = list(range(int(a), int(b)))
+        else:
+            seeds = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(f"--seeds: expected A:B or a comma list of integers, got {text!r}") from None
+    if not seeds:
+        raise ConfigError(f"--seeds: {text!r} gives no seed")
+    if min(seeds) < 0:
+        raise ConfigError("--seeds: seeds must be >= 0")
+    return seeds
+
+
+def run_one(world_spec: str, planner: str, seed: int, max_time: float) -> dict:
+    """One episode as a JSON-able record; never raises (errors are recorded)."""
+    t0 = time.perf_counter()
+    try:
+        from .config import Config
+        from .sim import EpisodeOptions, run_episode
+        from .world import load_world
+
+        world = load_world(world_spec)
+        ep = run_episode(world, Config(max_time=max_time), seed=seed,
+                         options=EpisodeOptions(planner=planner, oracle=True))
+        rec = dict(ep.summary)
+        rec["replan_detail"] = [[int(d.n_modes), round(float(d.wall_s), 6)] for d in ep.decisions]
+    except Exception as e:  # recorded, never stops the others
+        rec = {"planner": planner, "seed": int(seed), "error": f"{type(e).__name__}: {e}",
+               "traceback": traceback.format_exc(limit=5), "wall_s": round(time.perf_counter() - t0, 6)}
+    rec["world"] = world_spec
+    rec["planner"] = planner
+    rec["max_time_s"] = float(max_time)
+    return rec
+
+
+def read_episodes(path: Path) -> list[dict]:
+    """Records of an episodes.jsonl; a torn last line (a crash mid-write) is skipped."""
+    out = []
+    if not path.exists():
+        return out
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if not line:
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(rec, dict) and {"world", "planner", "seed"} <= rec.keys():
+            out.append(rec)
+    return out
+
+
+class _Progress:
+    def __init__(self, total, stream=sys.stderr):
+        self.total, self.done, self.t0, self.stream = total, 0, time.perf_counter(), stream
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+
+    def tick(self, rec):
+        self.done += 1
+        el = time.perf_counter() - self.t0
+        rate = self.done / max(el, 1e-9)
+        left = (self.total - self.done) / max(rate, 1e-9)
+        n = 30
+        fill = int(n * self.done / max(self.total, 1))
+        what = "error" if "error" in rec else ("correct" if rec.get("correct") else "not correct")
+        line = (f"[{'#' * fill}{'.' * (n - fill)}] {self.done}/{self.total} episodes, {rate * 60:.1f}/min, "
+                f"{left / 60:.1f} min left | {rec['world']} {rec['planner']} seed {rec['seed']}: {what}")
+        self.stream.write(("\r" + line + " " * 4) if self.tty else line + "\n")
+        self.stream.flush()
+
+    def close(self):
+        if self.tty:
+            self.stream.write("\n")
+
+
+def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor: str = "local",
+              scheduler: str | None = None, max_time: float = 300.0, progress=True) -> list[dict]:
+    """Run what is not yet in out/episodes.jsonl; return every record of the benchmark."""
+    from .sim.runner import PLANNERS
+    from .world import load_world
+
+    for p in planners:
+        if p not in PLANNERS:
+            raise ConfigError(f"--planners: unknown planner {p!r} (choose from {', '.join(PLANNERS)})")
+    for w in worlds:
+        load_world(w)  # bad worlds fail here, with exit 2, before any work
+    if workers < 1:
+        raise ConfigError("--workers: must be >= 1")
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "episodes.jsonl"
+    done = {(r["world"], r["planner"], int(r["seed"])) for r in read_episodes(path) if "error" not in r}
+    tasks = [(w, p, s) for w in worlds for s in seeds for p in planners if (w, p, s) not in done]
+    bar = _Progress(len(tasks)) if progress else None
+    with open(path, "a") as fh:
+        def record(rec):
+            fh.write(json.dumps(rec) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())  # on disk before the next one: a crash keeps it
+            if bar:
+                bar.tick(rec)
+
+        if tasks:
+            if executor == "local":
+                _run_local(tasks, workers, max_time, record)
+            elif executor == "dask":
+                _run_dask(tasks, scheduler, max_time, record)
+            else:
+                raise ConfigError(f"--executor: must be local or dask, got {executor!r}")
+    if bar:
+        bar.close()
+    keys = {(w, p, s) for w in worlds for p in planners for s in seeds}
+    recs = {}
+    for r in read_episodes(path):  # the last record of an episode wins (a retried error)
+        k = (r["world"], r["planner"], int(r["seed"]))
+        if k in keys:
+            recs[k] = r
+    return list(recs.values())
+
+
+def _run_local(tasks, workers, max_time, record):
+    if workers == 1:
+        for w, p, s in tasks:
+            record(run_one(w, p, s, max_time))
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # spawn: fresh interpreters, no state forked from the parent (OMPL, caches, RNGs)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        futs = [ex.submit(run_one, w, p, s, max_time) for w, p, s in tasks]
+        for f in as_completed(futs):
+            record(f.result())
+
+
+def _run_dask(tasks, scheduler, max_time, record):
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise ConfigError("--executor dask needs the cluster extra: pip install 'm3p[cluster]'") from None
+    if not scheduler:
+        raise ConfigError("--executor dask needs --scheduler ADDRESS (e.g. tcp://10.0.0.5:8786)")
+    try:
+        client = Client(scheduler, timeout=10)
+    except (OSError, TimeoutError) as e:
+        raise ConfigError(f"--scheduler: cannot reach {scheduler}: {e}") from None
+    try:
+        futs = [client.submit(run_one, w, p, s, max_time, pure=False) for w, p, s in tasks]
+        for f in as_completed(futs):
+            record(f.result())
+    finally:
+        client.close()

@@ -1,0 +1,228 @@
+"""What robots do today when they are lost, behind the same interface as M3P (issue 3).
+
+Every planner has ``plan(belief, rng=) -> Decision`` and ``needs_replan(policy, belief,
+ids_at_plan) -> reason``, and sees only the belief; the runner, tracker and initialization are
+shared, so only the choice of motion differs.
+
+- ``random``: a Nav2 AMCL user after re-spreading particles: drive the most likely estimate to a
+  random collision-free waypoint, turn in place there, repeat.
+- ``spin``: Nav2's old auto-localization: spin in place, back up, repeat.
+- ``greedy``: after Jensfelt and Kristensen (2001): follow the most likely mode to the nearest
+  uniqueness-graph node whose observation is unique in the map, with no evaluation across modes.
+- ``entropy``: Active Markov Localization (Fox, Burgard and Thrun, 1998): a fixed set of relative
+  motions in the robot frame, each scored by the expected decrease of the entropy of the mode
+  weights (the same batched rollouts as M3P) minus a travel cost; the best is executed, one at a
+  time.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..errors import PlanningError
+from ..geometry import se2_compose
+from .graph import build_graph
+from .infogain import evaluate_candidates
+from .m3p import Decision, replan_reason
+from .paths import FreeGrid, GridPlanner, path_length
+from .policy import ConstantPolicy, Controller, PathPolicy, PathSet, SequencePolicy, SpinPolicy
+
+
+class _Baseline:
+    """Shared set-up: free grid, grid paths, the controller, and the safe fallback."""
+
+    name = "baseline"
+    replan_on_mode_change = True
+
+    def __init__(self, world, sensor, motion, tracker, cfg, graph_cfg, use_cache: bool = True):
+        self.world, self.sensor, self.motion, self.tracker, self.cfg = world, sensor, motion, tracker, cfg
+        self.grid = FreeGrid(world, cfg.grid_resolution, cfg.clearance_margin)
+        self.gridplanner = GridPlanner(self.grid)
+        self.controller = Controller(world.motion, cfg.lookahead, cfg.heading_gain)
+        self.horizon_steps = int(round(cfg.horizon / motion.dt))
+        self.graph_cfg = graph_cfg
+        self.use_cache = use_cache
+
+    def plan(self, belief, *, rng: np.random.Generator) -> Decision:
+        t0 = time.perf_counter()
+        try:
+            d = self._plan(belief, rng)
+        except PlanningError as e:  # never exit: the safe action, reported
+            d = Decision(policy=self._spin(rng, 1.0), fallback=str(e))
+        d.wall_s = time.perf_counter() - t0
+        d.n_modes = len(belief)
+        return d
+
+    def needs_replan(self, policy, belief, ids_at_plan) -> str:
+        return replan_reason(policy, belief, ids_at_plan, self.motion, self.world, self.tracker.cfg.delta_w,
+                             self.cfg.collision_check_steps, self.replan_on_mode_change)
+
+    def _spin(self, rng, seconds, rate=None):
+        rate = 0.5 * self.motion.cfg.max_turn_rate if rate is None else rate
+        sign = 1.0 if rng.random() < 0.5 else -1.0
+        return SpinPolicy(sign * rate, int(round(seconds / self.motion.dt)))
+
+    def _full_turn(self, rng):
+        rate = 0.5 * self.motion.cfg.max_turn_rate
+        return self._spin(rng, 2.0 * np.pi / rate, rate)
+
+    def _path_policy(self, belief, i, path, heading):
+        return PathPolicy(int(belief.ids[i]), np.asarray(path), float(heading), self.controller, self.horizon_steps)
+
+    @staticmethod
+    def _candidate(belief, i, target, path, **extra):
+        return {"mode": int(i), "mode_id": int(belief.ids[i]), "target": [float(v) for v in target],
+                "path": np.asarray(path).tolist(), "path_length": path_length(path), **extra}
+
+
+class RandomWaypointPlanner(_Baseline):
+    name = "random"
+    replan_on_mode_change = False  # an AMCL user does not look at the hypotheses
+
+    def _plan(self, belief, rng):
+        i = belief.best()
+        search = self.gridplanner.from_start(belief.means[i])
+        dist = search[0]
+        for _ in range(50):
+            wp = self.world.sample_free(1, rng=rng, margin=self.cfg.clearance_margin)[0]
+            if not np.isfinite(dist[self.gridplanner.cell(wp)]):
+                continue
+            try:
+                path = self.gridplanner.path(search, wp)
+            except PlanningError:
+                continue
+            if path_length(path) < 0.3:
+                continue
+            policy = SequencePolicy([self._path_policy(belief, i, path, wp[2]), self._full_turn(rng)])
+            return Decision(policy=policy, candidates=[self._candidate(belief, i, wp, path, score=0.0)], chosen=0)
+        raise PlanningError("no reachable random waypoint")
+
+
+class SpinBackupPlanner(_Baseline):
+    name = "spin"
+    replan_on_mode_change = False
+    backup_distance = 0.15  # m
+    backup_speed = 0.1  # m/s
+
+    def _plan(self, belief, rng):
+        parts = [self._full_turn(rng)]
+        # back up if the most likely estimate has room behind it (as Nav2 checks its costmap)
+        i = belief.best()
+        n = int(round(self.backup_distance / self.backup_speed / self.motion.dt))
+        x = belief.means[i][None].copy()
+        u = np.array([-self.backup_speed, 0.0])
+        clear = True
+        for _ in range(n):
+            x = self.motion.f(x, u[None])
+            clear &= bool(self.world.clearance(x)[0] >= self.world.robot_radius + self.cfg.clearance_margin)
+        if clear:
+            parts.append(ConstantPolicy(u, n))
+        return Decision(policy=SequencePolicy(parts), candidates=[], chosen=-1)
+
+
+class GreedyUniquePlanner(_Baseline):
+    name = "greedy"
+
+    def __init__(self, *a, **k):
+        super().__init__(*a, **k)
+        self.graph = build_graph(self.world, self.sensor, self.graph_cfg, margin=self.cfg.clearance_margin,
+                                 use_cache=self.use_cache)
+        self.unique_nodes = unique_observation_nodes(self.graph, self.world.unique_ids)
+        self.visited = set()
+
+    def _plan(self, belief, rng):
+        if len(self.unique_nodes) == 0:
+            raise PlanningError("the map has no node with a unique observation")
+        i = belief.best()
+        search = self.gridplanner.from_start(belief.means[i])
+        poses = self.graph.nodes[self.unique_nodes]
+        d = search[0][self.gridplanner.cells(poses)]
+        near = np.hypot(*(poses[:, :2] - belief.means[i, :2]).T) < 0.1
+        d = np.where(near | np.isin(self.unique_nodes, list(self.visited)), np.inf, d)
+        for k in np.argsort(d, kind="stable")[:20]:
+            if not np.isfinite(d[k]):
+                break
+            try:
+                path = self.gridplanner.path(search, poses[k])
+            except PlanningError:
+                continue
+            node = int(self.unique_nodes[k])
+            self.visited.add(node)
+            policy = self._path_policy(belief, i, path, poses[k, 2])
+            return Decision(policy=policy, candidates=[self._candidate(belief, i, poses[k], path, target_node=node,
+                                                                       score=-float(d[k]))], chosen=0)
+        raise PlanningError("no reachable unique node")
+
+
+class EntropyPlanner(_Baseline):
+    """Active Markov Localization's greedy step over a fixed motion set."""
+
+    name = "entropy"
+    distances = (0.3, 0.6, 1.0)  # m
+    n_directions = 8
+    travel_cost = 0.05  # nats per second of expected travel
+
+    def _motion_set(self):
+        out = [np.array([0.0, 0.0, np.pi / 2]), np.array([0.0, 0.0, np.pi]), np.array([0.0, 0.0, -np.pi / 2])]
+        for a in np.arange(self.n_directions) * (2 * np.pi / self.n_directions):
+            for r in self.distances:
+                out.append(np.array([r * np.cos(a), r * np.sin(a), a]))
+        return np.array(out)
+
+    def _plan(self, belief, rng):
+        if len(belief) < 2:
+            raise PlanningError("one mode: nothing to disambiguate")
+        i = belief.best()
+        start = belief.means[i]
+        search = self.gridplanner.from_start(start)
+        cands, paths, heads = [], [], []
+        for rel in self._motion_set():
+            goal = se2_compose(start, rel)
+            if np.hypot(*rel[:2]) < 1e-9:  # a turn in place
+                path = np.array([start[:2], start[:2] + 1e-3 * np.array([np.cos(goal[2]), np.sin(goal[2])])])
+            else:
+                if not self.grid.is_free(*goal[:2]):
+                    continue
+                try:
+                    path = self.gridplanner.path(search, goal)
+                except PlanningError:
+                    continue
+                if path_length(path) > 2.0 * np.hypot(*rel[:2]) + 0.2:
+                    continue  # a relative motion, not a detour through another room
+            cands.append(self._candidate(belief, i, goal, path, relative_motion=rel.tolist()))
+            paths.append(path)
+            heads.append(goal[2])
+        if not cands:
+            raise PlanningError("no relative motion is free")
+        ps = PathSet.from_paths(paths, heads)
+        ev = evaluate_candidates(belief, np.full(len(cands), i), ps, self.controller, self.tracker, self.sensor,
+                                 self.world, horizon_steps=self.horizon_steps, c_fail=self.cfg.c_fail,
+                                 time_weight=0.0)
+        h0 = _entropy(belief.weights[None])[0]
+        w = belief.weights
+        gain = h0 - ev.final_entropy @ w
+        penalty = np.where(ev.collision_prob > 0, self.cfg.c_fail * ev.collision_prob, 0.0)
+        score = gain - self.travel_cost * ev.expected_time - penalty
+        best = int(np.argmax(score))
+        for k, c in enumerate(cands):
+            c.update(score=float(score[k]), gain=float(gain[k]), collision_prob=float(ev.collision_prob[k]),
+                     expected_time=float(ev.expected_time[k]))
+        return Decision(policy=self._path_policy(belief, i, paths[best], heads[best]), candidates=cands, chosen=best)
+
+
+def _entropy(w):
+    w = np.clip(w, 1e-300, 1.0)
+    return -(w * np.log(w)).sum(axis=-1)
+
+
+def unique_observation_nodes(graph, unique_ids) -> np.ndarray:
+    """Nodes whose observation is unique in the map: they see an id that no other landmark
+    carries (the identical sets of a symmetric map need not all be sampled, so comparing the
+    nodes' sets with each other would call mirror images unique)."""
+    cols = np.flatnonzero(np.isin(graph.id_values, unique_ids))
+    if len(cols) == 0:
+        return np.zeros(0, dtype=np.int64)
+    sees = np.asarray(graph.A[:, cols].sum(axis=1)).ravel() > 0
+    return np.flatnonzero(sees)

@@ -1,0 +1,174 @@
+"""`m3p report DIR`: the benchmark's tables and plots, rebuilt from DIR/episodes.jsonl alone.
+
+Success = localized on the correct mode (within 0.2 m and 0.3 rad) with no collision. Times to
+localize and oracle ratios are over successful episodes. A 95% Wilson interval goes with every
+success rate.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from .bench import read_episodes
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def _q(vals):
+    v = np.asarray([x for x in vals if x is not None], dtype=float)
+    if len(v) == 0:
+        return None, None, None
+    return tuple(float(x) for x in np.percentile(v, [25, 50, 75]))
+
+
+def success(r) -> bool:
+    return bool(r.get("correct")) and r.get("collisions", 1) == 0 and "error" not in r
+
+
+def summarize(records) -> dict:
+    """{world: {planner: stats}} in first-seen order."""
+    groups = defaultdict(lambda: defaultdict(list))
+    for r in records:
+        groups[r["world"]][r["planner"]].append(r)
+    out = {}
+    for w, byp in groups.items():
+        out[w] = {}
+        for p, rs in byp.items():
+            ok = [r for r in rs if success(r)]
+            ran = [r for r in rs if "error" not in r]
+            per_replan = [r["planning_wall_s"] / r["replans"] for r in ran if r.get("replans")]
+            lo, hi = wilson(len(ok), len(rs))
+            t = _q(r["time_to_localize_s"] for r in ok)
+            ratio = _q(r.get("oracle_ratio") for r in ok)
+            out[w][p] = {
+                "episodes": len(rs), "successes": len(ok), "errors": len(rs) - len(ran),
+                "success_rate": len(ok) / len(rs) if rs else 0.0, "success_ci95": [lo, hi],
+                "wrong_mode": sum(1 for r in ran if r.get("localized") and not r.get("correct")),
+                "not_localized": sum(1 for r in ran if not r.get("localized")),
+                "time_to_localize_q": t, "oracle_ratio_q": ratio,
+                "path_length_q": _q(r.get("path_length_m") for r in ran),
+                "replans_q": _q(r.get("replans") for r in ran),
+                "collisions": int(sum(r.get("collisions", 0) for r in ran)),
+                "episodes_with_collision": sum(1 for r in ran if r.get("collisions", 0) > 0),
+                "replan_wall_q": _q(per_replan),
+            }
+    return out
+
+
+def bench_json(stats) -> dict:
+    return {"worlds": {w: {"planners": {p: {
+        "episodes": s["episodes"], "success_rate": round(s["success_rate"], 4),
+        "median_time_to_localize_s": s["time_to_localize_q"][1],
+        "median_oracle_ratio": s["oracle_ratio_q"][1], "collisions": s["collisions"],
+        "median_replan_wall_s": s["replan_wall_q"][1]} for p, s in byp.items()}} for w, byp in stats.items()}}
+
+
+def _fmt(q, unit="", nd=1):
+    if q is None or q[1] is None:
+        return "n/a"
+    return f"{q[1]:.{nd}f}{unit} [{q[0]:.{nd}f}, {q[2]:.{nd}f}]"
+
+
+def write_report(directory: Path, command: str | None = None) -> dict:
+    directory = Path(directory)
+    records = read_episodes(directory / "episodes.jsonl")
+    stats = summarize(records)
+    lines = ["# Benchmark report", ""]
+    if command:
+        lines += ["Command:", "", "```", command, "```", ""]
+    lines += [f"{len(records)} episodes from `episodes.jsonl`. Success: localized on the correct mode "
+              "(0.2 m, 0.3 rad) with no collision. Median [quartiles]; times and oracle ratios over "
+              "successful episodes; the oracle is initialization plus the shortest travel to a pose that "
+              "tells the true hypothesis apart from every other (a lower bound).", ""]
+    for w, byp in stats.items():
+        lines += [f"## {w}", "",
+                  "| planner | episodes | success (95% CI) | wrong mode | not localized | time to localize s "
+                  "| ratio to oracle | path m | replans | collisions | planning s / replan |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for p, s in byp.items():
+            lo, hi = s["success_ci95"]
+            lines.append(
+                f"| {p} | {s['episodes']} | {100 * s['success_rate']:.0f}% ({100 * lo:.0f}-{100 * hi:.0f}%) "
+                f"| {s['wrong_mode']} | {s['not_localized']} | {_fmt(s['time_to_localize_q'])} "
+                f"| {_fmt(s['oracle_ratio_q'])} | {_fmt(s['path_length_q'], nd=2)} | {_fmt(s['replans_q'], nd=0)} "
+                f"| {s['collisions']} in {s['episodes_with_collision']} ep. | {_fmt(s['replan_wall_q'], nd=3)} |")
+            if s["errors"]:
+                lines[-1] += f" ({s['errors']} errors)"
+        lines.append("")
+    lines += ["![success](success.png)", "", "![time to localize](time_to_localize.png)", "",
+              "![planning time](planning_time.png)", ""]
+    (directory / "report.md").write_text("\n".join(lines))
+    _plots(directory, records, stats)
+    return stats
+
+
+def _plots(directory, records, stats):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    worlds = list(stats)
+    fig, axes = plt.subplots(1, len(worlds), figsize=(4.5 * len(worlds), 3.6), squeeze=False)
+    for ax, w in zip(axes[0], worlds):
+        ps = list(stats[w])
+        rate = [100 * stats[w][p]["success_rate"] for p in ps]
+        lo = [rate[i] - 100 * stats[w][p]["success_ci95"][0] for i, p in enumerate(ps)]
+        hi = [100 * stats[w][p]["success_ci95"][1] - rate[i] for i, p in enumerate(ps)]
+        ax.bar(ps, rate, yerr=[lo, hi], capsize=4, color="tab:blue", alpha=0.8)
+        ax.set_ylim(0, 105)
+        ax.set_title(f"{w}: success (95% Wilson)")
+        ax.set_ylabel("% of episodes")
+    fig.tight_layout()
+    fig.savefig(directory / "success.png", dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, len(worlds), figsize=(4.5 * len(worlds), 3.6), squeeze=False)
+    for ax, w in zip(axes[0], worlds):
+        ps = list(stats[w])
+        data = [[r["time_to_localize_s"] for r in records if r["world"] == w and r["planner"] == p and success(r)]
+                for p in ps]
+        pos = [i for i, d in enumerate(data) if d]
+        if pos:
+            ax.boxplot([data[i] for i in pos], positions=pos, widths=0.6, showfliers=True)
+        ax.set_xticks(range(len(ps)), ps)
+        ax.set_title(f"{w}: time to localize (successes)")
+        ax.set_ylabel("simulated s")
+    fig.tight_layout()
+    fig.savefig(directory / "time_to_localize.png", dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for p in sorted({r["planner"] for r in records}):
+        pts = np.array([x for r in records if r["planner"] == p for x in r.get("replan_detail", [])], dtype=float)
+        if len(pts):
+            ax.scatter(pts[:, 0], pts[:, 1], s=8, alpha=0.5, label=p)
+    ax.set_xlabel("modes at replan")
+    ax.set_ylabel("replan wall time, s")
+    ax.set_title("planning time against number of modes")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(directory / "planning_time.png", dpi=110)
+    plt.close(fig)
+
+
+def main_report(directory, as_json=False) -> dict:
+    stats = write_report(directory)
+    return bench_json(stats) if as_json else stats
+
+
+__all__ = ["wilson", "summarize", "bench_json", "write_report", "json"]

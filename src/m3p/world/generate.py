@@ -1,0 +1,119 @@
+"""World generators: the `office` built-in and `m3p world rooms` (issue 3).
+
+Both produce plain world dictionaries in the documented format (validated by the loader like any
+file). Markers sit 5 mm off the wall face they are mounted on, so each is seen from its own side.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+E = 0.005  # m, marker offset from its wall face
+DOOR = 0.4  # m
+
+
+def _room(x0, y0, w, h, flip: bool, ids):
+    """Walls and markers of one room [x0, x0+w] x [y0, y0+h] with its door in the bottom wall
+    (flip: in the top wall, the room rotated by a half turn, so every room looks the same from
+    its door). Returns (walls, landmarks)."""
+    cx, cy = x0 + w / 2, y0 + h / 2
+
+    def place(px, py):  # room-local (door at the bottom) -> world
+        if flip:
+            px, py = 2 * cx - px, 2 * cy - py
+        return round(px, 6), round(py, 6)
+
+    d0, d1 = x0 + w / 2 - DOOR / 2, x0 + w / 2 + DOOR / 2
+    segs = [((x0, y0), (d0, y0)), ((d1, y0), (x0 + w, y0)), ((x0, y0 + h), (x0 + w, y0 + h)),
+            ((x0, y0), (x0, y0 + h)), ((x0 + w, y0), (x0 + w, y0 + h))]
+    walls = [[*place(*a), *place(*b)] for a, b in segs]
+    local = [  # inside: back wall, side walls, beside the door
+        (ids[0], x0 + 0.25 * w, y0 + h - E), (ids[1], x0 + 0.5 * w, y0 + h - E), (ids[2], x0 + 0.75 * w, y0 + h - E),
+        (ids[3], x0 + E, y0 + 0.35 * h), (ids[4], x0 + E, y0 + 0.75 * h),
+        (ids[5], x0 + w - E, y0 + 0.5 * h),
+        (ids[6], x0 + 0.15 * w, y0 + E), (ids[7], x0 + 0.85 * w, y0 + E),
+        # outside, on the corridor face beside the door
+        (ids[8], x0 + 0.2 * w, y0 - E), (ids[9], x0 + 0.8 * w, y0 - E),
+    ]
+    lms = [{"id": int(i), "x": place(x, y)[0], "y": place(x, y)[1]} for i, x, y in local]
+    return walls, lms
+
+
+def office_world(n_offices: int = 6) -> dict:
+    """A long corridor with n identical offices on each side (the upper row is the lower row
+    turned by a half turn), a repeating pattern of corridor markers, and the two ends told apart
+    by unique markers on the end walls."""
+    w, h, c = 1.2, 1.4, 0.8
+    L = n_offices * w
+    walls, lms = [], []
+    ids = list(range(1, 11))
+    for k in range(n_offices):
+        for ww, ll in (_room(k * w, 0.0, w, h, flip=True, ids=ids),  # below, door at its top
+                       _room(k * w, h + c, w, h, flip=False, ids=ids)):  # above, door at its bottom
+            walls += ww
+            lms += ll
+    walls += [[0, 0, L, 0], [L, 0, L, 2 * h + c], [L, 2 * h + c, 0, 2 * h + c], [0, 2 * h + c, 0, 0]]
+    # corridor end walls are the outer walls at x = 0 and x = L between y = h and h + c
+    for k in range(n_offices):  # repeating corridor pattern between the doors, period two offices
+        pid = 20 + (k % 2)
+        lms.append({"id": pid, "x": round(k * w + 0.5 * w, 6), "y": round(h + E, 6)})
+        lms.append({"id": pid, "x": round((n_offices - 1 - k) * w + 0.5 * w, 6), "y": round(h + c - E, 6)})
+    lms += [{"id": 90, "x": E, "y": round(h + 0.3 * c, 6)}, {"id": 91, "x": E, "y": round(h + 0.7 * c, 6)},
+            {"id": 92, "x": round(L - E, 6), "y": round(h + 0.5 * c, 6)}]
+    return {"name": "office", "bounds": [0.0, 0.0, round(L, 6), round(2 * h + c, 6)], "walls": walls,
+            "landmarks": _dedupe(lms), "robot": {"radius": 0.1},
+            "start_pose": [round(0.5 * w, 6), round(h + c + 0.5 * h, 6), round(np.pi / 2, 6)]}
+
+
+def rooms_world(rows: int, cols: int, seed: int = 0, n_unique: int | None = None) -> dict:
+    """rows x cols identical rooms. Each row of rooms opens (doors in the bottom walls) onto a
+    corridor beneath it; a corridor up the left side joins the row corridors. Repeated markers
+    inside the rooms and beside the doors; a few unique markers (ids 100, 101, ...) at seeded
+    random places on the corridor walls."""
+    rng = np.random.default_rng(seed)
+    w, h, c, v = 1.2, 1.2, 0.7, 0.7
+    W, H = v + cols * w, rows * (h + c)
+    walls, lms = [], []
+    ids = list(range(1, 11))
+    for r in range(rows):
+        for k in range(cols):
+            ww, ll = _room(v + k * w, r * (h + c) + c, w, h, flip=False, ids=ids)
+            walls += ww
+            lms += ll
+    walls += [[0, 0, W, 0], [W, 0, W, H], [W, H, 0, H], [0, H, 0, 0]]
+    for r in range(rows):  # the same marker on each corridor's far wall below every door
+        for k in range(cols):
+            lms.append({"id": 20, "x": round(v + k * w + 0.5 * w, 6), "y": round(r * (h + c) + E, 6)})
+    n_unique = max(2, (rows * cols) // 4) if n_unique is None else n_unique
+    for u in range(n_unique):
+        if rng.random() < 0.3:  # on the left corridor's outer wall
+            lms.append({"id": 100 + u, "x": E, "y": round(float(rng.uniform(0.2, H - 0.2)), 6)})
+        else:  # on a row corridor's far wall, between doors
+            r, k = int(rng.integers(rows)), int(rng.integers(cols))
+            x = v + k * w + float(rng.choice([0.2, 0.8])) * w
+            lms.append({"id": 100 + u, "x": round(x, 6), "y": round(r * (h + c) + E, 6)})
+    return {"name": f"rooms-{rows}x{cols}-s{seed}", "bounds": [0.0, 0.0, round(W, 6), round(H, 6)],
+            "walls": walls, "landmarks": _dedupe(lms), "robot": {"radius": 0.1},
+            "start_pose": [round(v + 0.5 * w, 6), round(c + 0.5 * h, 6), round(np.pi / 2, 6)]}
+
+
+def _dedupe(lms, tol=0.002):
+    out = []
+    for l in lms:
+        if all(abs(l["x"] - o["x"]) > tol or abs(l["y"] - o["y"]) > tol for o in out):
+            out.append(l)
+    return out
+
+
+def write_world(d: dict, path: Path):
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix == ".json":
+        import json
+
+        path.write_text(json.dumps(d, indent=1) + "\n")
+    else:
+        path.write_text(yaml.safe_dump(d, sort_keys=False, default_flow_style=None))
