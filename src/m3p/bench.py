@@ -118,6 +118,9 @@ def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor:
     done = {(r["world"], r["planner"], int(r["seed"])) for r in read_episodes(path) if "error" not in r}
     tasks = [(w, p, s) for w in worlds for s in seeds for p in planners if (w, p, s) not in done]
     bar = _Progress(len(tasks)) if progress else None
+    if path.exists() and path.stat().st_size and not path.read_bytes().endswith(b"\n"):
+        with open(path, "a") as fh:  # a torn last line from a crash: end it, it is skipped
+            fh.write("\n")
     with open(path, "a") as fh:
         def record(rec):
             fh.write(json.dumps(rec) + "\n")

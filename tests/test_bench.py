@@ -1,0 +1,124 @@
+import json
+
+import numpy as np
+import pytest
+
+from m3p.bench import parse_seeds, read_episodes, run_bench
+from m3p.errors import ConfigError
+from m3p.report import bench_json, wilson, write_report
+from m3p.world import load_world, world_from_dict
+from m3p.world.generate import office_world, rooms_world
+
+WORLD = "four-rooms"
+
+
+def test_seed_syntax():
+    assert parse_seeds("3:6") == [3, 4, 5]
+    assert parse_seeds("1,5,9") == [1, 5, 9]
+    for bad in ["", "a:b", "5:5", "-1,2"]:
+        with pytest.raises(ConfigError):
+            parse_seeds(bad)
+
+
+def test_wilson_interval_matches_the_textbook():
+    lo, hi = wilson(95, 100)
+    assert lo == pytest.approx(0.8882, abs=1e-3) and hi == pytest.approx(0.9785, abs=1e-3)
+    assert wilson(0, 10)[0] == 0.0 and wilson(10, 10)[1] == pytest.approx(1.0)
+
+
+def test_bench_records_as_it_goes_resumes_and_reports(tmp_path):
+    out = tmp_path / "b"
+    recs = run_bench([WORLD], ["m3p", "spin"], [0], out, max_time=10.0, progress=False)
+    assert len(recs) == 2
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    assert len(lines) == 2
+    r = json.loads(lines[0])
+    for k in ("world", "planner", "seed", "correct", "time_to_localize_s", "oracle_time_s", "replan_detail"):
+        assert k in r
+    # an interrupted run: keep one record and a torn second line, then run the same command
+    (out / "episodes.jsonl").write_text(lines[0] + "\n" + lines[1][:25])
+    again = run_bench([WORLD], ["m3p", "spin"], [0], out, max_time=10.0, progress=False)
+    assert len(again) == 2
+    assert len(read_episodes(out / "episodes.jsonl")) == 2  # one kept, one rerun, the torn line skipped
+    same = {(x["planner"], x["seed"]): x["correct"] for x in recs}
+    assert {(x["planner"], x["seed"]): x["correct"] for x in again} == same  # seeds fix the episodes
+    stats = write_report(out)
+    js = bench_json(stats)
+    p = js["worlds"][WORLD]["planners"]["m3p"]
+    assert set(p) == {"episodes", "success_rate", "median_time_to_localize_s", "median_oracle_ratio",
+                      "collisions", "median_replan_wall_s"}
+    assert p["episodes"] == 1
+    for f in ("report.md", "success.png", "time_to_localize.png", "planning_time.png"):
+        assert (out / f).stat().st_size > 0
+
+
+def test_a_failing_episode_is_recorded_and_the_others_go_on(tmp_path, monkeypatch):
+    import m3p.sim
+
+    real = m3p.sim.run_episode
+
+    def flaky(world, cfg, seed=0, options=None):
+        if seed == 1:
+            raise RuntimeError("boom")
+        return real(world, cfg, seed=seed, options=options)
+
+    monkeypatch.setattr(m3p.sim, "run_episode", flaky)
+    recs = run_bench([WORLD], ["spin"], [0, 1, 2], tmp_path, max_time=2.0, progress=False)
+    errs = [r for r in recs if "error" in r]
+    assert [r["seed"] for r in errs] == [1] and "boom" in errs[0]["error"]
+    assert len(recs) == 3
+    # a rerun retries the failed one only
+    monkeypatch.setattr(m3p.sim, "run_episode", real)
+    recs = run_bench([WORLD], ["spin"], [0, 1, 2], tmp_path, max_time=2.0, progress=False)
+    assert not any("error" in r for r in recs)
+    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 4
+
+
+def test_dask_executor_against_a_local_cluster(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  silence_logs=40) as cluster:
+        recs = run_bench([WORLD], ["spin", "m3p"], [0], tmp_path, executor="dask",
+                         scheduler=cluster.scheduler_address, max_time=10.0, progress=False)
+    assert sorted(r["planner"] for r in recs) == ["m3p", "spin"]
+    assert not any("error" in r for r in recs)
+    local = run_bench([WORLD], ["spin", "m3p"], [0], tmp_path / "local", max_time=10.0, progress=False)
+    key = lambda rs: sorted((r["planner"], r["correct"], r["time_to_localize_s"], r["path_length_m"]) for r in rs)
+    assert key(recs) == key(local)  # the same episodes wherever they run
+
+
+def test_dask_needs_a_reachable_scheduler(tmp_path):
+    pytest.importorskip("distributed")
+    with pytest.raises(ConfigError):
+        run_bench([WORLD], ["spin"], [0], tmp_path, executor="dask", scheduler=None, progress=False)
+
+
+def test_generated_rooms_world_has_identical_rooms_and_a_few_unique_markers():
+    d = rooms_world(4, 4, seed=3)
+    w = world_from_dict(d)
+    ids, counts = np.unique(w.landmark_ids, return_counts=True)
+    assert counts[ids == 1][0] == 16  # one per room
+    assert 2 <= len(w.unique_ids) <= 6
+    assert rooms_world(4, 4, seed=3) == d  # the seed fixes it
+    assert rooms_world(4, 4, seed=4) != d
+
+
+def test_office_world_ends_are_told_apart_only_by_unique_markers():
+    w = load_world("office")
+    assert w.name == "office"
+    assert set(w.unique_ids.tolist()) == {90, 91, 92}
+    assert world_from_dict(office_world()).content_hash() == w.content_hash()
+
+
+@pytest.mark.parametrize("planner", ["random", "spin", "greedy", "entropy"])
+def test_baselines_run_and_never_leave_the_free_space_for_long(maze, cfg, planner):
+    import dataclasses
+
+    from m3p.sim import EpisodeOptions, run_episode
+
+    c = dataclasses.replace(cfg, max_time=40.0)
+    ep = run_episode(maze, c, seed=1, options=EpisodeOptions(planner=planner, oracle=True))
+    s = ep.summary
+    assert s["planner"] == planner and s["replans"] >= 1
+    assert s["oracle_time_s"] is None or s["oracle_time_s"] > 0
+    assert s["collisions"] <= 5
