@@ -15,6 +15,7 @@ import numpy as np
 
 from ..config import PlannerConfig
 from ..errors import PlanningError
+from ..geometry import angle_diff
 from .graph import build_graph
 from .infogain import evaluate_candidates
 from .paths import FreeGrid, GridPlanner, path_length, rrt_star
@@ -83,6 +84,8 @@ class M3PPlanner:
                                         extend=self.cfg.rrt_range)
                 except PlanningError:
                     continue
+                if path_length(path) < 0.1 and abs(angle_diff(tg.pose[2], belief.means[i, 2])) < 0.3:
+                    continue  # already there: choosing it again would replan forever on the spot
                 cands.append({"mode": i, "mode_id": int(belief.ids[i]), "target": tg.pose.tolist(),
                               "target_node": tg.node, "alg2_weight": tg.alg2_weight,
                               "confusion": tg.confusion, "radius": tg.radius, "path": path})
