@@ -7,6 +7,7 @@ belief_step_10000_modes_s <= 0.05, episode_maze_wall_over_sim <= 1.0. Static pre
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -48,10 +49,15 @@ def run_perf(repeats: int = 3, log=lambda s: None) -> dict:
             while True:
                 yield sensor.sample(truth, rng=rng)
 
-        return stationary_settle(b, tracker, scans(), cfg.init)[0]
+        return stationary_settle(b, tracker, scans(), init_cfg)[0]
 
-    res["init_maze_s"], belief8 = _median_time(init, repeats)
-    log(f"init_maze_s {res['init_maze_s']:.3f} ({len(belief8)} modes)")
+    init_cfg = cfg.init
+    res["init_maze_s"], b0 = _median_time(init, repeats)
+    log(f"init_maze_s {res['init_maze_s']:.3f} ({len(b0)} modes)")
+    # the replan benchmark needs the 8-mode belief: the paper's (untempered) initialization
+    # gives it from this pose; the default tempered one may keep a room's twin
+    init_cfg = dataclasses.replace(cfg.init, likelihood_temper=1.0)
+    belief8 = init()
     res["graph_build_10000_s"], _ = _median_time(
         lambda: build_graph(world, sensor, GraphConfig(n_nodes=10000), use_cache=False), repeats)
     log(f"graph_build_10000_s {res['graph_build_10000_s']:.3f}")
