@@ -9,7 +9,17 @@ from m3p.report import bench_json, wilson, write_report
 from m3p.world import load_world, world_from_dict
 from m3p.world.generate import office_world, rooms_world
 
-WORLD = "four-rooms"
+WORLD = None  # set by the fixture: a small generated world keeps the episodes quick
+
+
+@pytest.fixture(autouse=True)
+def _small_world(tmp_path_factory):
+    global WORLD
+    if WORLD is None:
+        from m3p.world.generate import write_world
+        path = tmp_path_factory.mktemp("worlds") / "two-rooms.yaml"
+        write_world(rooms_world(1, 2, seed=0), path)
+        WORLD = str(path)
 
 
 def test_seed_syntax():
