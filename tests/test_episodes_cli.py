@@ -44,10 +44,11 @@ def _cli(*args, cwd=None):
     return subprocess.run(M3P + list(args), capture_output=True, text=True, cwd=cwd, env=env, timeout=600)
 
 
-def test_same_seed_same_summary_in_two_processes(tmp_path):
+@pytest.mark.parametrize("faults", [[], ["--p-miss", "0.2", "--false-positive-rate", "0.1", "--noise-scale", "1.5"]])
+def test_same_seed_same_summary_in_two_processes(tmp_path, faults):
     outs = []
     for _ in range(2):
-        r = _cli("run", "maze", "--seed", "6", "--json", "--max-time", "60")
+        r = _cli("run", "maze", "--seed", "6", "--json", "--max-time", "60", *faults)
         assert r.returncode == 0, r.stderr
         s = json.loads(r.stdout)
         for k in ("wall_s", "planning_wall_s"):
@@ -117,6 +118,12 @@ def test_bad_worlds_exit_2_with_a_clear_line(tmp_path, name):
     (["run", "maze", "--true-pose", "9", "9", "0"], "outside the bounds"),
     (["run", "maze", "--max-time", "nan"], "--max-time"),
     (["run", "no-such-world"], "no such file"),
+    (["run", "maze", "--p-miss", "1.5"], "--p-miss"),
+    (["run", "maze", "--false-positive-rate", "-1"], "--false-positive-rate"),
+    (["run", "maze", "--noise-scale", "0"], "--noise-scale"),
+    (["bench", "maze", "--seeds", "x:y", "--out", "/tmp/m3p-bad-bench"], "--seeds"),
+    (["bench", "maze", "--planners", "m3p,nope", "--seeds", "0:1", "--out", "/tmp/m3p-bad-bench"], "--planners"),
+    (["report", "/nonexistent-dir"], "episodes.jsonl"),
 ])
 def test_bad_options_exit_2(args, expect):
     r = _cli(*args)

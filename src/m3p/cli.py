@@ -48,6 +48,20 @@ def _positive(s):
     return v
 
 
+def _probability(s):
+    v = _finite(s)
+    if not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {s!r}")
+    return v
+
+
+def _nonneg(s):
+    v = _finite(s)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {s!r}")
+    return v
+
+
 def _seed(s):
     try:
         v = int(s)
@@ -73,6 +87,11 @@ def build_parser():
     r.add_argument("--weight-model", default="detection", choices=["detection", "paper"],
                    help="mode weight update: detection likelihood (default) or the paper's Alg. 3")
     r.add_argument("--max-time", type=_positive, default=300.0, help="simulated seconds at most (default 300)")
+    r.add_argument("--p-miss", type=_probability, default=0.0, help="true sensor misses each visible landmark with P")
+    r.add_argument("--false-positive-rate", type=_nonneg, default=0.0,
+                   help="expected spurious detections per scan (ids in and not in the map)")
+    r.add_argument("--noise-scale", type=_positive, default=1.0,
+                   help="true sensor and motion noise = K times the modelled noise")
     r.add_argument("--out", type=Path, help="directory for summary.json, the log and the figures")
     r.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     r.add_argument("--no-animation", action="store_true", help="skip episode.gif")
@@ -179,10 +198,13 @@ def _dispatch(args):
                     animation=not args.no_animation)
     return _run(world_spec=args.world, seed=args.seed, true_pose=args.true_pose, planner=args.planner,
                 path_planner=args.path_planner, weight_model=args.weight_model, max_time=args.max_time,
-                out=args.out, as_json=args.json, animation=not args.no_animation)
+                out=args.out, as_json=args.json, animation=not args.no_animation,
+                faults=dict(p_miss=args.p_miss, false_positive_rate=args.false_positive_rate,
+                            noise_scale=args.noise_scale))
 
 
-def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_time, out, as_json, animation):
+def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_time, out, as_json, animation,
+         faults=None):
     from .config import Config, TrackerConfig
     from .sim import EpisodeOptions, run_episode
     from .world import load_world
@@ -194,7 +216,7 @@ def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_t
     progress = (lambda s: print(s, file=sys.stderr, flush=True)) if as_json else (lambda s: print(s, flush=True))
     ep = run_episode(world, cfg, seed=seed, options=EpisodeOptions(
         true_pose=tuple(true_pose) if true_pose is not None else None, planner=planner,
-        path_planner=path_planner, out_dir=out, progress=progress))
+        path_planner=path_planner, out_dir=out, progress=progress, **(faults or {})))
     if out is not None:
         from .viz.plots import write_run_figures
 

@@ -35,6 +35,10 @@ class EpisodeOptions:
     progress: object = None  # callable(str) for one line per replan, or None
     use_cache: bool = True
     oracle: bool = False  # also compute the oracle bound (summary keys oracle_time_s, oracle_ratio)
+    # faults of the true robot (the models the tracker and planner use stay nominal)
+    p_miss: float = 0.0  # each visible landmark missed with this probability
+    false_positive_rate: float = 0.0  # expected spurious detections per scan
+    noise_scale: float = 1.0  # true sensor and motion noise = this times the modelled noise
 
 
 @dataclass
@@ -84,7 +88,14 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
     t = 0.0
     collisions = 0
     path_len = 0.0
-    robot = TrueRobot(world, motion, sensor, truth, streams)
+    for name, v, ok in (("p_miss", opt.p_miss, 0.0 <= opt.p_miss < 1.0),
+                        ("false_positive_rate", opt.false_positive_rate, 0.0 <= opt.false_positive_rate <= 100.0),
+                        ("noise_scale", opt.noise_scale, 0.0 < opt.noise_scale <= 100.0)):
+        if not (np.isfinite(v) and ok):
+            raise ConfigError(f"--{name.replace('_', '-')}: out of range: {v!r}")
+    robot = TrueRobot(world, UnicycleModel(world.motion, noise_scale=opt.noise_scale),
+                      LandmarkSensor(world, noise_scale=opt.noise_scale), truth, streams,
+                      p_miss=opt.p_miss, false_positive_rate=opt.false_positive_rate)
     belief, t, init_info = initialize(world, cfg, tracker, robot, log)
     initial_modes = len(belief)
     oracle_s = None
@@ -169,6 +180,7 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
         "planning_wall_s": round(planning_wall, 6),
         "wall_s": round(time.perf_counter() - wall0, 6),
         "sim_time_s": round(t, 6),
+        "p_miss": opt.p_miss, "false_positive_rate": opt.false_positive_rate, "noise_scale": opt.noise_scale,
     }
     if opt.oracle:
         # the bound: initialization, then the shortest travel to a pose that tells the truth apart
@@ -184,12 +196,14 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
 class TrueRobot:
     """The simulated robot: noisy motion and noisy scans from the episode's own streams."""
 
-    def __init__(self, world, motion, sensor, pose, streams):
+    def __init__(self, world, motion, sensor, pose, streams, p_miss: float = 0.0, false_positive_rate: float = 0.0):
         self.world, self.motion, self.sensor, self.streams = world, motion, sensor, streams
         self.pose = np.array(pose, dtype=float)
+        self.p_miss, self.false_positive_rate = float(p_miss), float(false_positive_rate)
 
     def scan(self):
-        return self.sensor.sample(self.pose, rng=self.streams.sensor)
+        return self.sensor.sample(self.pose, rng=self.streams.sensor, p_miss=self.p_miss,
+                                  false_positive_rate=self.false_positive_rate)
 
     def move(self, u):
         """One noisy step with control u. A parked robot (u = 0) does not drift. A step that
