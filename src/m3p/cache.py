@@ -30,7 +30,8 @@ def load_or_build(kind: str, key: str, build, enabled: bool = True) -> dict:
     path = cache_dir() / f"{kind}-{key}.npz"
     if enabled and path.exists():
         try:
-            with np.load(path, allow_pickle=False) as f:
+            # our own handle: np.load leaves its file open when the archive is corrupt
+            with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as f:
                 data = {k: f[k] for k in f.files}
             if str(data.pop("__key__", "")) == key:
                 return data
