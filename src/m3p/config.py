@@ -112,10 +112,6 @@ class TrackerConfig(_Validated):
     # shifted sideways by 2 position std (at least this, at most 0.1 m); a mode 1 mm from the
     # truth must not call a landmark grazing a wall's end clutter (measured: seed 11 lost so)
     edge_occlusion: float = 0.01  # m
-    # the weight update scores matched pairs with k S instead of S (the EKF update keeps S):
-    # estimation errors persist from step to step, so per-step likelihoods are not independent
-    # and unscaled they drive identical hypotheses apart at random
-    weight_cov_inflation: float = 1.0
     # exponent on each scan's likelihood in the weight update (a power likelihood): the
     # per-scan likelihoods are not independent (estimation errors persist from step to step),
     # and at full strength they drive mirror-image hypotheses apart at random until the true
@@ -135,7 +131,6 @@ class TrackerConfig(_Validated):
         "edge_range": dict(lo=0),
         "edge_bearing": dict(lo=0),
         "edge_occlusion": dict(lo=0),
-        "weight_cov_inflation": dict(lo=1),
         "likelihood_temper": dict(lo=0, lo_open=True, hi=1),
         "merge_mahalanobis": dict(lo=0),
         "localized_weight": dict(lo=0.5, hi=1, hi_open=True),

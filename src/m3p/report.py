@@ -7,7 +7,6 @@ success rate.
 
 from __future__ import annotations
 
-import json
 import math
 from collections import defaultdict
 from pathlib import Path
@@ -165,10 +164,3 @@ def _plots(directory, records, stats):
     fig.savefig(directory / "planning_time.png", dpi=110)
     plt.close(fig)
 
-
-def main_report(directory, as_json=False) -> dict:
-    stats = write_report(directory)
-    return bench_json(stats) if as_json else stats
-
-
-__all__ = ["wilson", "summarize", "bench_json", "write_report", "json"]

@@ -140,12 +140,11 @@ class MultiHypothesisTracker:
 
         # ---- log-likelihood of the scan for every mode
         if cfg.weight_model == "detection":
-            k_inf = cfg.weight_cov_inflation
-            logdetS = np.log(detS) + 2.0 * np.log(k_inf)
+            logdetS = np.log(detS)
             matched = np.zeros(len(pf), dtype=bool)
             matched[k_idx] = True
             ll_pair = np.where(matched, 0.0, np.log1p(-np.minimum(pd, 1 - 1e-12)))
-            lN = -0.5 * d2[k_idx, d_idx] / k_inf - LOG_2PI - 0.5 * logdetS[k_idx]
+            lN = -0.5 * d2[k_idx, d_idx] - LOG_2PI - 0.5 * logdetS[k_idx]
             # a matched detection is explained by the landmark or, if likelier, by clutter
             ll_pair[k_idx] = np.maximum(np.log(np.maximum(pd[k_idx], 1e-300)) + lN,
                                         np.log1p(-pd[k_idx]) + self.log_clutter)
@@ -183,7 +182,7 @@ class MultiHypothesisTracker:
         alive = alive & self._survivors(log_w, alive)
         log_w = np.where(alive, log_w, -np.inf)
         log_w = log_w - logsumexp(log_w, axis=1, keepdims=True)
-        aux = {"n_pred": n_pred, "n_match": n_match, "inconsistent": inconsistent, "max_loglik": max_ll, "ll": ll}
+        aux = {"n_pred": n_pred, "n_match": n_match, "inconsistent": inconsistent, "max_loglik": max_ll}
         return means, covs, log_w, beta, alive, aux
 
     def _survivors(self, log_w, alive):

@@ -8,6 +8,7 @@ Noise: R = diag((eta_r d + sigma_r)^2, (eta_theta d + sigma_theta)^2).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,6 +52,12 @@ class LandmarkSensor:
         self.lm_ids = np.asarray(world.landmark_ids, dtype=np.int64)
         self._build_occluder_index()
 
+    def with_noise_scale(self, k: float):
+        """The same sensor (sharing every precomputed array) with noise scaled by k."""
+        other = copy.copy(self)
+        other.noise_scale = float(k)
+        return other
+
     # ------------------------------------------------------------ precompute
     def _build_occluder_index(self, margin: float = 0.3):
         """Static precompute of occlusion.
@@ -71,7 +78,7 @@ class LandmarkSensor:
         self._segs = np.concatenate([occ, dummy], axis=0)
         if L == 0 or len(occ) == 0:
             self._occ_idx = np.full((L, 1), len(occ), dtype=np.int64)
-            self._tmin = self._tmax = None
+            self._tmin = self._tmax = self._pvs = None
             return
         near = point_segment_distance(self.lm_xy, occ) <= self._reach  # (L, K)
         kmax = max(1, int(near.sum(axis=1).max()))
@@ -200,10 +207,9 @@ class LandmarkSensor:
 
     def _visible(self, poses, range_margin, bearing_margin, shift, chunk):
         poses = np.atleast_2d(np.asarray(poses, dtype=float))
-        out_n, out_l, out_z = [], [], []
+        out_n, out_l, out_z, out_c = [], [], [], []
         rmax = self.cfg.max_range + range_margin
         fov = self.cfg.half_fov + bearing_margin
-        out_c = []
         if len(self.lm_xy) == 0:
             e = np.zeros(0, dtype=np.int64)
             return e, e.copy(), np.zeros((0, 2)), np.zeros(0)
@@ -231,7 +237,7 @@ class LandmarkSensor:
         """(pose, landmark) pairs within rmax, ordered by pose then landmark, with the offsets
         and squared range. Poses inside the bounds test only their cell's potentially visible
         set; any other pose tests every landmark."""
-        pvs = getattr(self, "_pvs", None)
+        pvs = self._pvs
         if pvs is not None and rmax <= self._reach:
             b = self.world.bounds
             nx, ny = self._pvs_shape

@@ -24,7 +24,7 @@ import numpy as np
 from ..errors import PlanningError
 from ..geometry import se2_compose
 from .graph import build_graph
-from .infogain import evaluate_candidates
+from .infogain import evaluate_candidates, weight_entropy
 from .m3p import Decision, replan_reason
 from .paths import FreeGrid, GridPlanner, path_length
 from .policy import ConstantPolicy, Controller, PathPolicy, PathSet, SequencePolicy, SpinPolicy
@@ -200,21 +200,13 @@ class EntropyPlanner(_Baseline):
         ev = evaluate_candidates(belief, np.full(len(cands), i), ps, self.controller, self.tracker, self.sensor,
                                  self.world, horizon_steps=self.horizon_steps, c_fail=self.cfg.c_fail,
                                  time_weight=0.0)
-        h0 = _entropy(belief.weights[None])[0]
-        w = belief.weights
-        gain = h0 - ev.final_entropy @ w
-        penalty = np.where(ev.collision_prob > 0, self.cfg.c_fail * ev.collision_prob, 0.0)
-        score = gain - self.travel_cost * ev.expected_time - penalty
+        gain = weight_entropy(belief.weights) - ev.final_entropy @ belief.weights
+        score = gain - self.travel_cost * ev.expected_time - self.cfg.c_fail * ev.collision_prob
         best = int(np.argmax(score))
         for k, c in enumerate(cands):
             c.update(score=float(score[k]), gain=float(gain[k]), collision_prob=float(ev.collision_prob[k]),
                      expected_time=float(ev.expected_time[k]))
         return Decision(policy=self._path_policy(belief, i, paths[best], heads[best]), candidates=cands, chosen=best)
-
-
-def _entropy(w):
-    w = np.clip(w, 1e-300, 1.0)
-    return -(w * np.log(w)).sum(axis=-1)
 
 
 def unique_observation_nodes(graph, unique_ids) -> np.ndarray:

@@ -30,6 +30,12 @@ class Evaluation:
     final_entropy: np.ndarray  # (C, M) entropy (nats) of the mode weights at the rollout's end
 
 
+def weight_entropy(w):
+    """Entropy (nats) of mode weights along the last axis; zero weights contribute nothing."""
+    w = np.asarray(w, dtype=float)
+    return -(w * np.log(np.where(w > 0, w, 1.0))).sum(axis=-1)
+
+
 def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, world, *,
                         horizon_steps: int, c_fail: float, time_weight: float) -> Evaluation:
     """cand_modes (C,) mode index of each candidate; paths a PathSet with C rows."""
@@ -75,7 +81,6 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     exp_time = (steps_used.reshape(C, M) * dt) @ w
     score = (removed - penalty) @ w - time_weight * exp_time
     coll = (collided_at.reshape(C, M) > 0) @ w
-    wf = np.where(alive, np.exp(log_w), 0.0)
-    ent = -(wf * np.log(np.where(wf > 0, wf, 1.0))).sum(axis=1).reshape(C, M)
+    ent = weight_entropy(np.where(alive, np.exp(log_w), 0.0)).reshape(C, M)
     return Evaluation(score=score, gain=gain, collision_prob=coll, expected_time=exp_time,
                       removed=removed, steps=t, final_entropy=ent)

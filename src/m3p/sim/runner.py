@@ -94,7 +94,7 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
         if not (np.isfinite(v) and ok):
             raise ConfigError(f"--{name.replace('_', '-')}: out of range: {v!r}")
     robot = TrueRobot(world, UnicycleModel(world.motion, noise_scale=opt.noise_scale),
-                      LandmarkSensor(world, noise_scale=opt.noise_scale), truth, streams,
+                      sensor.with_noise_scale(opt.noise_scale), truth, streams,
                       p_miss=opt.p_miss, false_positive_rate=opt.false_positive_rate)
     belief, t, init_info = initialize(world, cfg, tracker, robot, log)
     initial_modes = len(belief)
