@@ -55,8 +55,9 @@ def test_bench_records_as_it_goes_resumes_and_reports(tmp_path):
     stats = write_report(out)
     js = bench_json(stats)
     p = js["worlds"][WORLD]["planners"]["m3p"]
-    assert set(p) == {"episodes", "success_rate", "median_time_to_localize_s", "median_oracle_ratio",
-                      "collisions", "median_replan_wall_s"}
+    assert {"episodes", "success_rate", "median_time_to_localize_s", "median_oracle_ratio",
+            "collisions", "median_replan_wall_s"} <= set(p)
+    assert p["false_alarms_per_hour"] is not None
     assert p["episodes"] == 1
     for f in ("report.md", "success.png", "time_to_localize.png", "planning_time.png"):
         assert (out / f).stat().st_size > 0
@@ -82,6 +83,21 @@ def test_a_failing_episode_is_recorded_and_the_others_go_on(tmp_path, monkeypatc
     recs = run_bench([WORLD], ["spin"], [0, 1, 2], tmp_path, max_time=2.0, progress=False)
     assert not any("error" in r for r in recs)
     assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 4
+
+
+def test_faults_are_part_of_an_episodes_identity(tmp_path):
+    faults = {"p_miss": 0.2, "false_positive_rate": 0.1, "noise_scale": 1.5}
+    plain = run_bench([WORLD], ["spin"], [0], tmp_path, max_time=3.0, progress=False)
+    faulty = run_bench([WORLD], ["spin"], [0], tmp_path, max_time=3.0, faults=faults, progress=False)
+    assert len(plain) == len(faulty) == 1
+    assert faulty[0]["p_miss"] == 0.2 and plain[0]["p_miss"] == 0.0
+    assert len(read_episodes(tmp_path / "episodes.jsonl")) == 2  # both kept, neither skipped the other
+    again = run_bench([WORLD], ["spin"], [0], tmp_path, max_time=3.0, faults=faults, progress=False)
+    assert again == faulty and len(read_episodes(tmp_path / "episodes.jsonl")) == 2  # resumed: nothing rerun
+    stats = write_report(tmp_path)
+    assert set(stats[WORLD]) == {"spin", "spin (miss 0.2, fp 0.1, noise x1.5)"}
+    with pytest.raises(ConfigError, match="faults"):
+        run_bench([WORLD], ["spin"], [0], tmp_path, faults={"p_mis": 0.2}, progress=False)
 
 
 def test_dask_executor_against_a_local_cluster(tmp_path):

@@ -44,7 +44,8 @@ def _cli(*args, cwd=None):
     return subprocess.run(M3P + list(args), capture_output=True, text=True, cwd=cwd, env=env, timeout=600)
 
 
-@pytest.mark.parametrize("faults", [[], ["--p-miss", "0.2", "--false-positive-rate", "0.1", "--noise-scale", "1.5"]])
+@pytest.mark.parametrize("faults", [[], ["--p-miss", "0.2", "--false-positive-rate", "0.1", "--noise-scale", "1.5",
+                                         "--kidnap-at", "20", "--kidnap-to", "0.38", "3.1", "1.57"]])
 def test_same_seed_same_summary_in_two_processes(tmp_path, faults):
     outs = []
     for _ in range(2):
@@ -121,6 +122,10 @@ def test_bad_worlds_exit_2_with_a_clear_line(tmp_path, name):
     (["run", "maze", "--p-miss", "1.5"], "--p-miss"),
     (["run", "maze", "--false-positive-rate", "-1"], "--false-positive-rate"),
     (["run", "maze", "--noise-scale", "0"], "--noise-scale"),
+    (["run", "maze", "--kidnap-at", "10"], "--kidnap-to"),
+    (["run", "maze", "--kidnap-at", "-1", "--kidnap-to", "0.38", "3.1", "1.57"], "--kidnap-at"),
+    (["run", "maze", "--kidnap-at", "10", "--kidnap-to", "2.28", "1.89", "0"], "--kidnap-to"),
+    (["bench", "maze", "--seeds", "0:1", "--p-miss", "2", "--out", "/tmp/m3p-bad-bench"], "--p-miss"),
     (["bench", "maze", "--seeds", "x:y", "--out", "/tmp/m3p-bad-bench"], "--seeds"),
     (["bench", "maze", "--planners", "m3p,nope", "--seeds", "0:1", "--out", "/tmp/m3p-bad-bench"], "--planners"),
     (["report", "/nonexistent-dir"], "episodes.jsonl"),

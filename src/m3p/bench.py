@@ -37,8 +37,20 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def run_one(world_spec: str, planner: str, seed: int, max_time: float) -> dict:
-    """One episode as a JSON-able record; never raises (errors are recorded)."""
+FAULT_KEYS = ("p_miss", "false_positive_rate", "noise_scale")
+NO_FAULTS = {"p_miss": 0.0, "false_positive_rate": 0.0, "noise_scale": 1.0}
+
+
+def episode_key(rec: dict) -> tuple:
+    """What identifies an episode of a benchmark: world, planner, seed and the fault settings
+    (records written before faults existed are fault-free)."""
+    return (rec["world"], rec["planner"], int(rec["seed"])) + tuple(float(rec.get(k, NO_FAULTS[k]))
+                                                                    for k in FAULT_KEYS)
+
+
+def run_one(world_spec: str, planner: str, seed: int, max_time: float, faults: dict | None = None) -> dict:
+    """One episode as a JSON-able record; never raises (errors are recorded). ``faults``:
+    p_miss, false_positive_rate, noise_scale of the true robot (EpisodeOptions)."""
     t0 = time.perf_counter()
     try:
         from .config import Config
@@ -47,12 +59,13 @@ def run_one(world_spec: str, planner: str, seed: int, max_time: float) -> dict:
 
         world = load_world(world_spec)
         ep = run_episode(world, Config(max_time=max_time), seed=seed,
-                         options=EpisodeOptions(planner=planner, oracle=True))
+                         options=EpisodeOptions(planner=planner, oracle=True, **(faults or {})))
         rec = dict(ep.summary)
         rec["replan_detail"] = [[int(d.n_modes), round(float(d.wall_s), 6)] for d in ep.decisions]
     except Exception as e:  # recorded, never stops the others
         rec = {"planner": planner, "seed": int(seed), "error": f"{type(e).__name__}: {e}",
-               "traceback": traceback.format_exc(limit=5), "wall_s": round(time.perf_counter() - t0, 6)}
+               "traceback": traceback.format_exc(limit=5), "wall_s": round(time.perf_counter() - t0, 6),
+               **{k: v for k, v in {**NO_FAULTS, **(faults or {})}.items()}}
     rec["world"] = world_spec
     rec["planner"] = planner
     rec["max_time_s"] = float(max_time)
@@ -101,8 +114,11 @@ class _Progress:
 
 
 def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor: str = "local",
-              scheduler: str | None = None, max_time: float = 300.0, progress=True) -> list[dict]:
-    """Run what is not yet in out/episodes.jsonl; return every record of the benchmark."""
+              scheduler: str | None = None, max_time: float = 300.0, faults: dict | None = None,
+              progress=True) -> list[dict]:
+    """Run what is not yet in out/episodes.jsonl; return every record of the benchmark.
+    ``faults`` (p_miss, false_positive_rate, noise_scale) apply to every episode and are part
+    of each episode's identity: one directory can hold runs with and without faults."""
     from .sim.runner import PLANNERS
     from .world import load_world
 
@@ -113,10 +129,14 @@ def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor:
         load_world(w)  # bad worlds fail here, with exit 2, before any work
     if workers < 1:
         raise ConfigError("--workers: must be >= 1")
+    faults = {**NO_FAULTS, **(faults or {})}
+    if set(faults) != set(FAULT_KEYS):
+        raise ConfigError(f"faults: unknown keys {sorted(set(faults) - set(FAULT_KEYS))}")
+    fkey = tuple(float(faults[k]) for k in FAULT_KEYS)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "episodes.jsonl"
-    done = {(r["world"], r["planner"], int(r["seed"])) for r in read_episodes(path) if "error" not in r}
-    tasks = [(w, p, s) for w in worlds for s in seeds for p in planners if (w, p, s) not in done]
+    done = {episode_key(r) for r in read_episodes(path) if "error" not in r}
+    tasks = [(w, p, s) for w in worlds for s in seeds for p in planners if (w, p, s) + fkey not in done]
     bar = _Progress(len(tasks)) if progress else None
     if path.exists() and path.stat().st_size and not path.read_bytes().endswith(b"\n"):
         with open(path, "a") as fh:  # a torn last line from a crash: end it, it is skipped
@@ -131,38 +151,38 @@ def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor:
 
         if tasks:
             if executor == "local":
-                _run_local(tasks, workers, max_time, record)
+                _run_local(tasks, workers, max_time, faults, record)
             elif executor == "dask":
-                _run_dask(tasks, scheduler, max_time, record)
+                _run_dask(tasks, scheduler, max_time, faults, record)
             else:
                 raise ConfigError(f"--executor: must be local or dask, got {executor!r}")
     if bar:
         bar.close()
-    keys = {(w, p, s) for w in worlds for p in planners for s in seeds}
+    keys = {(w, p, s) + fkey for w in worlds for p in planners for s in seeds}
     recs = {}
     for r in read_episodes(path):  # the last record of an episode wins (a retried error)
-        k = (r["world"], r["planner"], int(r["seed"]))
+        k = episode_key(r)
         if k in keys:
             recs[k] = r
     return list(recs.values())
 
 
-def _run_local(tasks, workers, max_time, record):
+def _run_local(tasks, workers, max_time, faults, record):
     if workers == 1:
         for w, p, s in tasks:
-            record(run_one(w, p, s, max_time))
+            record(run_one(w, p, s, max_time, faults))
         return
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     # spawn: fresh interpreters, no state forked from the parent (OMPL, caches, RNGs)
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-        futs = [ex.submit(run_one, w, p, s, max_time) for w, p, s in tasks]
+        futs = [ex.submit(run_one, w, p, s, max_time, faults) for w, p, s in tasks]
         for f in as_completed(futs):
             record(f.result())
 
 
-def _run_dask(tasks, scheduler, max_time, record):
+def _run_dask(tasks, scheduler, max_time, faults, record):
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -174,7 +194,7 @@ def _run_dask(tasks, scheduler, max_time, record):
     except (OSError, TimeoutError) as e:
         raise ConfigError(f"--scheduler: cannot reach {scheduler}: {e}") from None
     try:
-        futs = [client.submit(run_one, w, p, s, max_time, pure=False) for w, p, s in tasks]
+        futs = [client.submit(run_one, w, p, s, max_time, faults, pure=False) for w, p, s in tasks]
         for f in as_completed(futs):
             record(f.result())
     finally:

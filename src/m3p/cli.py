@@ -1,7 +1,8 @@
 """The m3p command line: the only module that talks to a person.
 
   m3p run WORLD [--seed N] [--true-pose X Y THETA] [--planner m3p] [--max-time S]
-                [--out DIR] [--json] [--no-animation]
+                [--p-miss P] [--false-positive-rate R] [--noise-scale K]
+                [--kidnap-at T --kidnap-to X Y THETA] [--out DIR] [--json] [--no-animation]
   m3p demo      the maze from the authors' kidnapped pose (3.4, 0.6, -1.57), figures in runs/demo
   m3p worlds | m3p show WORLD --out FILE.png | m3p perf [--json]
 
@@ -92,6 +93,10 @@ def build_parser():
                    help="expected spurious detections per scan (ids in and not in the map)")
     r.add_argument("--noise-scale", type=_positive, default=1.0,
                    help="true sensor and motion noise = K times the modelled noise")
+    r.add_argument("--kidnap-at", type=_nonneg, metavar="T",
+                   help="carry the true robot off at simulated time T (s), localized or not")
+    r.add_argument("--kidnap-to", type=_finite, nargs=3, metavar=("X", "Y", "THETA"),
+                   help="where --kidnap-at puts it (m, m, rad)")
     r.add_argument("--out", type=Path, help="directory for summary.json, the log and the figures")
     r.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     r.add_argument("--no-animation", action="store_true", help="skip episode.gif")
@@ -111,6 +116,9 @@ def build_parser():
     b.add_argument("--executor", choices=["local", "dask"], default="local")
     b.add_argument("--scheduler", help="Dask scheduler address for --executor dask")
     b.add_argument("--max-time", type=_positive, default=300.0, help="simulated seconds per episode")
+    b.add_argument("--p-miss", type=_probability, default=0.0, help="faults of the true robot, as for `m3p run`")
+    b.add_argument("--false-positive-rate", type=_nonneg, default=0.0)
+    b.add_argument("--noise-scale", type=_positive, default=1.0)
     b.add_argument("--out", type=Path, required=True)
     b.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     rp = sub.add_parser("report", help="rebuild DIR/report.md and plots from DIR/episodes.jsonl")
@@ -171,7 +179,9 @@ def _dispatch(args):
 
         planners = [p.strip() for p in args.planners.split(",") if p.strip()]
         recs = run_bench(args.worlds, planners, parse_seeds(args.seeds), args.out, workers=args.workers,
-                         executor=args.executor, scheduler=args.scheduler, max_time=args.max_time)
+                         executor=args.executor, scheduler=args.scheduler, max_time=args.max_time,
+                         faults=dict(p_miss=args.p_miss, false_positive_rate=args.false_positive_rate,
+                                     noise_scale=args.noise_scale))
         cmd = "m3p " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("m3p") else None
         stats = write_report(args.out, command=cmd)
         print(json.dumps(bench_json(stats)) if args.json else f"{len(recs)} episodes; wrote {args.out}/report.md")
@@ -200,7 +210,9 @@ def _dispatch(args):
                 path_planner=args.path_planner, weight_model=args.weight_model, max_time=args.max_time,
                 out=args.out, as_json=args.json, animation=not args.no_animation,
                 faults=dict(p_miss=args.p_miss, false_positive_rate=args.false_positive_rate,
-                            noise_scale=args.noise_scale))
+                            noise_scale=args.noise_scale,
+                            kidnap_at=args.kidnap_at,
+                            kidnap_to=tuple(args.kidnap_to) if args.kidnap_to is not None else None))
 
 
 def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_time, out, as_json, animation,

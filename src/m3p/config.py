@@ -120,6 +120,10 @@ class TrackerConfig(_Validated):
     iekf_iterations: int = 3  # relinearisations of the measurement update (1 = plain EKF)
     merge_mahalanobis: float = 1.0  # merge two modes whose squared distance is below this
     localized_weight: float = 0.99  # localized: one mode with weight >= this (paper)
+    # a bumper contact is evidence: a mode whose commanded step would have stayed clear of
+    # every wall (by bump_margin, or 2 position std if larger) explains it with this likelihood
+    bump_free_likelihood: float = 0.05
+    bump_margin: float = 0.03  # m
 
     SECTION = "tracker"
     RANGES = {
@@ -135,11 +139,44 @@ class TrackerConfig(_Validated):
         "merge_mahalanobis": dict(lo=0),
         "localized_weight": dict(lo=0.5, hi=1, hi_open=True),
         "iekf_iterations": dict(lo=1, hi=20, integer=True),
+        "bump_free_likelihood": dict(lo=0, hi=1, lo_open=True),
+        "bump_margin": dict(lo=0, hi=1),
     }
 
     def _extra_checks(self):
         if self.weight_model not in ("detection", "paper"):
             raise ConfigError(f"tracker.weight_model must be 'detection' or 'paper', got {self.weight_model!r}")
+
+
+@dataclass(frozen=True)
+class DetectorConfig(_Validated):
+    """Kidnap detection: a CUSUM over scans of the evidence the belief cannot explain.
+
+    Each scan, every mode counts the evidence it explains (matched pairs) and the evidence it
+    does not (expected detections it missed, weighted by their probability of detection, plus
+    detections of map ids it cannot match). Each item is scored as a Bernoulli log-likelihood
+    ratio of "lost" (a fraction ``p_lost`` of items unexplained) against "tracking"
+    (``p_nominal``, set to cover misses, clutter and excess noise); the scan's score is that of
+    the mode that explains it best, so the test fires only when no hypothesis explains what the
+    robot sees. The sum, floored at 0, fires at ``threshold``."""
+
+    enabled: bool = True
+    p_nominal: float = 0.25
+    p_lost: float = 0.8
+    threshold: float = 12.0
+
+    SECTION = "detector"
+    RANGES = {
+        "p_nominal": dict(lo=0, hi=1, lo_open=True, hi_open=True),
+        "p_lost": dict(lo=0, hi=1, lo_open=True, hi_open=True),
+        "threshold": dict(lo=0, lo_open=True),
+    }
+
+    def _extra_checks(self):
+        if not isinstance(self.enabled, bool):
+            raise ConfigError(f"detector.enabled must be true or false, got {self.enabled!r}")
+        if self.p_lost <= self.p_nominal:
+            raise ConfigError(f"detector.p_lost must be > detector.p_nominal, got {self.p_lost!r}")
 
 
 @dataclass(frozen=True)
@@ -236,6 +273,7 @@ class Config:
     init: InitConfig = field(default_factory=InitConfig)
     graph: GraphConfig = field(default_factory=GraphConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
     max_time: float = 300.0  # s of simulated time
 
     def __post_init__(self):

@@ -37,11 +37,21 @@ def success(r) -> bool:
     return bool(r.get("correct")) and r.get("collisions", 1) == 0 and "error" not in r
 
 
+def label(r) -> str:
+    """The planner's name, with the true robot's faults when there were any."""
+    f = [(k, r.get(k, d)) for k, d in (("p_miss", 0.0), ("false_positive_rate", 0.0), ("noise_scale", 1.0))
+         if r.get(k, d) != d]
+    if not f:
+        return r["planner"]
+    short = {"p_miss": "miss", "false_positive_rate": "fp", "noise_scale": "noise x"}
+    return r["planner"] + " (" + ", ".join(f"{short[k]}{'' if k == 'noise_scale' else ' '}{v:g}" for k, v in f) + ")"
+
+
 def summarize(records) -> dict:
-    """{world: {planner: stats}} in first-seen order."""
+    """{world: {planner label: stats}} in first-seen order."""
     groups = defaultdict(lambda: defaultdict(list))
     for r in records:
-        groups[r["world"]][r["planner"]].append(r)
+        groups[r["world"]][label(r)].append(r)
     out = {}
     for w, byp in groups.items():
         out[w] = {}
@@ -63,6 +73,10 @@ def summarize(records) -> dict:
                 "collisions": int(sum(r.get("collisions", 0) for r in ran)),
                 "episodes_with_collision": sum(1 for r in ran if r.get("collisions", 0) > 0),
                 "replan_wall_q": _q(per_replan),
+                # the kidnap detector in these (ordinary) runs: alarms while the truth was held
+                "false_alarms": int(sum(r.get("false_alarms", 0) for r in ran)),
+                "sim_hours": float(sum(r.get("sim_time_s", 0.0) for r in ran)) / 3600.0,
+                "reinits": int(sum(r.get("reinits", 0) for r in ran)),
             }
     return out
 
@@ -72,7 +86,12 @@ def bench_json(stats) -> dict:
         "episodes": s["episodes"], "success_rate": round(s["success_rate"], 4),
         "median_time_to_localize_s": s["time_to_localize_q"][1],
         "median_oracle_ratio": s["oracle_ratio_q"][1], "collisions": s["collisions"],
-        "median_replan_wall_s": s["replan_wall_q"][1]} for p, s in byp.items()}} for w, byp in stats.items()}}
+        "median_replan_wall_s": s["replan_wall_q"][1],
+        "false_alarms_per_hour": _per_hour(s)} for p, s in byp.items()}} for w, byp in stats.items()}}
+
+
+def _per_hour(s):
+    return round(s["false_alarms"] / s["sim_hours"], 3) if s["sim_hours"] > 0 else None
 
 
 def _fmt(q, unit="", nd=1):
@@ -91,19 +110,22 @@ def write_report(directory: Path, command: str | None = None) -> dict:
     lines += [f"{len(records)} episodes from `episodes.jsonl`. Success: localized on the correct mode "
               "(0.2 m, 0.3 rad) with no collision. Median [quartiles]; times and oracle ratios over "
               "successful episodes; the oracle is initialization plus the shortest travel to a pose that "
-              "tells the true hypothesis apart from every other (a lower bound).", ""]
+              "tells the true hypothesis apart from every other (a lower bound). False alarms: the kidnap "
+              "detector firing while a mode still held the truth, per hour of simulated time.", ""]
     for w, byp in stats.items():
         lines += [f"## {w}", "",
                   "| planner | episodes | success (95% CI) | wrong mode | not localized | time to localize s "
-                  "| ratio to oracle | path m | replans | collisions | planning s / replan |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| ratio to oracle | path m | replans | collisions | planning s / replan "
+                  "| false alarms (per h) |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for p, s in byp.items():
             lo, hi = s["success_ci95"]
             lines.append(
                 f"| {p} | {s['episodes']} | {100 * s['success_rate']:.0f}% ({100 * lo:.0f}-{100 * hi:.0f}%) "
                 f"| {s['wrong_mode']} | {s['not_localized']} | {_fmt(s['time_to_localize_q'])} "
                 f"| {_fmt(s['oracle_ratio_q'])} | {_fmt(s['path_length_q'], nd=2)} | {_fmt(s['replans_q'], nd=0)} "
-                f"| {s['collisions']} in {s['episodes_with_collision']} ep. | {_fmt(s['replan_wall_q'], nd=3)} |")
+                f"| {s['collisions']} in {s['episodes_with_collision']} ep. | {_fmt(s['replan_wall_q'], nd=3)} "
+                f"| {s['false_alarms']} ({_per_hour(s) if s['sim_hours'] else 'n/a'}) |")
             if s["errors"]:
                 lines[-1] += f" ({s['errors']} errors)"
         lines.append("")
@@ -138,7 +160,7 @@ def _plots(directory, records, stats):
     fig, axes = plt.subplots(1, len(worlds), figsize=(4.5 * len(worlds), 3.6), squeeze=False)
     for ax, w in zip(axes[0], worlds):
         ps = list(stats[w])
-        data = [[r["time_to_localize_s"] for r in records if r["world"] == w and r["planner"] == p and success(r)]
+        data = [[r["time_to_localize_s"] for r in records if r["world"] == w and label(r) == p and success(r)]
                 for p in ps]
         pos = [i for i, d in enumerate(data) if d]
         if pos:
@@ -151,8 +173,8 @@ def _plots(directory, records, stats):
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
-    for p in sorted({r["planner"] for r in records}):
-        pts = np.array([x for r in records if r["planner"] == p for x in r.get("replan_detail", [])], dtype=float)
+    for p in sorted({label(r) for r in records}):
+        pts = np.array([x for r in records if label(r) == p for x in r.get("replan_detail", [])], dtype=float)
         if len(pts):
             ax.scatter(pts[:, 0], pts[:, 1], s=8, alpha=0.5, label=p)
     ax.set_xlabel("modes at replan")

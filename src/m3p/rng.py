@@ -26,6 +26,7 @@ class Streams:
     planner: np.random.Generator
     faults: np.random.Generator
     planner_seed: int  # an integer for OMPL's own RNG (seeded once per process)
+    patrol: np.random.Generator  # the localized robot's errands (spawned last: the others unchanged)
 
 
 def make_streams(seed: int) -> Streams:
@@ -36,4 +37,5 @@ def make_streams(seed: int) -> Streams:
     children = ss.spawn(len(STREAM_NAMES) + 1)
     gens = {name: np.random.Generator(np.random.PCG64(c)) for name, c in zip(STREAM_NAMES, children)}
     planner_seed = int(children[-1].generate_state(1, dtype=np.uint32)[0]) or 1
-    return Streams(planner_seed=planner_seed, **gens)
+    patrol = np.random.Generator(np.random.PCG64(ss.spawn(1)[0]))
+    return Streams(planner_seed=planner_seed, patrol=patrol, **gens)

@@ -33,6 +33,7 @@ class StepInfo:
     n_predicted: np.ndarray | None = None
     inconsistent: bool = False  # no mode explained what the robot saw
     max_loglik: float = 0.0
+    unexplained: np.ndarray | None = None  # (M,) evidence each mode could not explain (before pruning)
 
 
 class MultiHypothesisTracker:
@@ -58,7 +59,7 @@ class MultiHypothesisTracker:
         keep = alive[0]
         info = StepInfo(pruned=[int(i) for i in belief.ids[~keep]], n_matched=aux["n_match"][0],
                         n_predicted=aux["n_pred"][0], inconsistent=bool(aux["inconsistent"][0]),
-                        max_loglik=float(aux["max_loglik"][0]))
+                        max_loglik=float(aux["max_loglik"][0]), unexplained=aux["unexplained"][0])
         mu, P, l, bt, mid = means[0, keep], covs[0, keep], lw[0, keep], beta[0, keep], belief.ids[keep]
         if merge:
             mu, P, l, bt, mid, info.merged = merge_modes(mu, P, l, bt, self.cfg.merge_mahalanobis, mid)
@@ -69,6 +70,22 @@ class MultiHypothesisTracker:
         """Measurement update without motion (u = 0 gives f = identity, Q = the model's noise at
         rest; used by the stationary initialization)."""
         return self.step(belief, np.zeros(2), det, merge=merge, temper=temper)
+
+    def bump(self, belief: GaussianMixtureBelief, u, world) -> GaussianMixtureBelief:
+        """Weight update for a bumper contact: the robot tried control u and was stopped (it did
+        not move, so the caller then steps the tracker with zero controls). A mode that
+        predicts the contact (its mean moved by u comes within the robot radius plus a margin
+        of a wall) keeps its weight; one whose step would have been clear gets
+        ``bump_free_likelihood``. Weights stay normalised; no mode is removed here."""
+        if len(belief) == 0:
+            return belief
+        cfg = self.cfg
+        moved = self.motion.f(belief.means, np.broadcast_to(np.asarray(u, dtype=float), (len(belief), 2)))
+        pos_std = np.sqrt(np.maximum(belief.covs[:, 0, 0], belief.covs[:, 1, 1]))
+        margin = np.maximum(cfg.bump_margin, 2.0 * pos_std)
+        predicts = world.clearance(moved) < world.robot_radius + margin
+        lw = belief.log_weights + np.where(predicts, 0.0, np.log(cfg.bump_free_likelihood))
+        return GaussianMixtureBelief(belief.means, belief.covs, lw, belief.beta, belief.ids)
 
     # --------------------------------------------------------------- batched core
     def predict(self, means, covs, u):
@@ -156,6 +173,18 @@ class MultiHypothesisTracker:
             d2R = np.einsum("pa,pab,pb->p", nuk, Rinv, nuk)
             ll = -0.5 * np.bincount(pf[k_idx], weights=d2R, minlength=B * M).reshape(B, M).astype(float)
 
+        # ---- consistency counts for the kidnap detector (untempered, model-independent):
+        # evidence a mode explains (matched pairs) and evidence it does not (expected detections
+        # it missed, weighted by their probability of detection, and detections of map ids it
+        # cannot match; an id absent from the map is clutter for every mode, so it is left out)
+        unmatched_pd = pd.copy()
+        unmatched_pd[k_idx] = 0.0
+        in_map = (det_ids >= 0) & np.isin(det_ids, self.sensor.lm_ids)
+        n_det_in_map = np.broadcast_to(in_map.sum(axis=1)[:, None], (B, M))
+        n_match_in_map = np.bincount(pf[k_idx], minlength=B * M).reshape(B, M)
+        unexplained = (np.bincount(pf, weights=unmatched_pd, minlength=B * M).reshape(B, M)
+                       + np.maximum(n_det_in_map - n_match_in_map, 0))
+
         # ---- Alg. 3: divergence time beta and the negative-information factor gamma
         diverged = (n_pred != n_det_m) | (n_pred != n_match)
         alpha = np.maximum(1 + n_det_m - n_match, 1 + n_pred - n_match)
@@ -182,7 +211,8 @@ class MultiHypothesisTracker:
         alive = alive & self._survivors(log_w, alive)
         log_w = np.where(alive, log_w, -np.inf)
         log_w = log_w - logsumexp(log_w, axis=1, keepdims=True)
-        aux = {"n_pred": n_pred, "n_match": n_match, "inconsistent": inconsistent, "max_loglik": max_ll}
+        aux = {"n_pred": n_pred, "n_match": n_match, "inconsistent": inconsistent, "max_loglik": max_ll,
+               "unexplained": unexplained}
         return means, covs, log_w, beta, alive, aux
 
     def _survivors(self, log_w, alive):

@@ -51,6 +51,8 @@ class _Baseline:
             d = self._plan(belief, rng)
         except PlanningError as e:  # never exit: the safe action, reported
             d = Decision(policy=self._spin(rng, 1.0), fallback=str(e))
+        except Exception as e:  # a planner bug must not stop the robot either: safe action, logged
+            d = Decision(policy=self._spin(rng, 1.0), fallback=f"planner error: {type(e).__name__}: {e}")
         d.wall_s = time.perf_counter() - t0
         d.n_modes = len(belief)
         return d

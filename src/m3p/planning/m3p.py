@@ -56,6 +56,8 @@ class M3PPlanner:
             d = self._plan(belief, rng)
         except PlanningError as e:  # never exit: fall back to the safe action
             d = Decision(policy=self._spin(rng), fallback=str(e))
+        except Exception as e:  # a planner bug must not stop the robot either: safe action, logged
+            d = Decision(policy=self._spin(rng), fallback=f"planner error: {type(e).__name__}: {e}")
         d.wall_s = time.perf_counter() - t0
         d.n_modes = len(belief)
         return d
@@ -111,11 +113,14 @@ class M3PPlanner:
 
 
 def replan_reason(policy, belief, ids_at_plan, motion, world, delta_w, check_steps, on_mode_change=True) -> str:
-    """Alg. 1's break conditions, shared by every planner: no policy yet, the policy finished,
+    """Alg. 1's break conditions, shared by every planner: no policy yet, the policy finished (a bump
+    recovery runs to its end first),
     the modes changed, the horizon passed, or a live mode is expected to hit an obstacle within
     ``check_steps`` steps. Returns the reason, or '' to keep going."""
     if policy is None:
         return "start"
+    if policy.kind == "backup":  # bump recovery runs to its end, then the planner starts afresh
+        return "backed off" if policy.finished else ""
     if policy.finished:
         return "policy finished" if policy.kind == "path" else "fallback done" if policy.kind == "spin" else "done"
     if on_mode_change and (len(belief) != len(ids_at_plan) or not np.array_equal(np.sort(belief.ids),

@@ -172,6 +172,20 @@ class SpinPolicy(ConstantPolicy):
         self.turn_rate = turn_rate
 
 
+class BumpRecovery(ConstantPolicy):
+    """After a bumper contact: retrace the blocked step's direction for ``distance`` (the robot
+    just came from there, so that space was free), then hand back to the planner. A plan made
+    from a pose touching a wall would collide under every hypothesis at its first step."""
+
+    kind = "backup"
+
+    def __init__(self, blocked_u, motion_cfg, distance: float = 0.1):
+        v = float(blocked_u[0])
+        speed = 0.5 * motion_cfg.max_speed
+        sign = -1.0 if v >= 0 else 1.0
+        super().__init__([sign * speed, 0.0], int(np.ceil(distance / (speed * motion_cfg.dt))))
+
+
 class SequencePolicy:
     """Policies one after another (a waypoint then a turn in place; a spin then a back-up)."""
 

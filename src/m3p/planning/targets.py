@@ -20,7 +20,6 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..geometry import se2_between, se2_compose
-from .graph import id_incidence
 
 
 @dataclass
@@ -62,7 +61,7 @@ def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 
             dist = np.hypot(graph.nodes[cand, 0] - mu[i, 0], graph.nodes[cand, 1] - mu[i, 1])
             order = np.lexsort((dist, alg2))[:shortlist]
             cand, alg2, dist = cand[order], alg2[order], dist[order]
-            conf = expected_confusion(belief, i, graph.nodes[cand], graph.A[cand], graph.id_values, world, sensor)
+            conf = expected_confusion(belief, i, graph.nodes[cand], graph.id_values, world, sensor)
             total = float(w.sum() - w[i])
             told_none = conf >= total - 1e-12
             if told_none.all() and R < diag:
@@ -79,18 +78,48 @@ def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 
     return out
 
 
-def expected_confusion(belief, i, poses, A_cand, id_values, world, sensor):
+# what counts as surely seen and as possibly seen when two hypotheses' views are compared:
+# mirror-image modes a few millimetres and a milliradian off each other must not be told apart
+# by a landmark on the edge of the range, the field of view or a wall's end
+EDGE_RANGE = 0.1  # m
+EDGE_BEARING = np.radians(3.0)
+EDGE_SHIFT = 0.03  # m, sideways test points for occlusion
+
+
+def _incidence(sensor, poses, id_values, sure: bool):
+    """(N, I) binary: pose n surely (every test point, shrunk field of view) or possibly (any
+    test point, widened field of view) sees some landmark with id id_values[i]."""
+    sign = -1.0 if sure else 1.0
+    n, l, _, clear = sensor.visible_soft(poses, sign * EDGE_RANGE, sign * EDGE_BEARING,
+                                         np.full(len(poses), EDGE_SHIFT))
+    keep = clear >= 1.0 if sure else clear > 0
+    n, l = n[keep], l[keep]
+    col = np.searchsorted(id_values, sensor.lm_ids[l])
+    A = sp.csr_matrix((np.ones(len(n)), (n, col)), shape=(len(poses), len(id_values)))
+    A.data[:] = 1.0
+    A.sum_duplicates()
+    A.data[:] = 1.0
+    return A
+
+
+def expected_confusion(belief, i, poses, id_values, world, sensor):
     """For candidate target poses of mode i (n, 3): the total weight of the other modes j that,
-    after the same relative motion, would stand at v_j = mu_j (+) (mu_i (-) v) and see the same
-    set of ids as at v. A v_j in collision cannot be reached by hypothesis j: it tells j apart."""
+    after the same relative motion, would stand at v_j = mu_j (+) (mu_i (-) v) and not surely
+    see something different: j is told apart only where one of the two views surely sees an id
+    the other cannot possibly see. A v_j in collision cannot be reached by hypothesis j: it
+    tells j apart."""
     M = len(belief)
     others = np.array([j for j in range(M) if j != i])
     rel = se2_between(belief.means[i], poses)  # (n, 3) motion in mode i's frame
     vj = se2_compose(belief.means[others][:, None, :], rel[None, :, :])  # (M-1, n, 3)
     flat = vj.reshape(-1, 3)
-    Aj = id_incidence(sensor, flat, id_values)  # (M-1)*n x I
-    Ai = sp.vstack([A_cand] * len(others)).tocsr()
-    same = np.asarray((abs(Aj - Ai)).sum(axis=1)).ravel() == 0
-    same &= ~world.in_collision(flat)
-    same = same.reshape(len(others), len(poses))
+    reps = len(others)
+    sure_i = sp.vstack([_incidence(sensor, poses, id_values, True)] * reps).tocsr()
+    may_i = sp.vstack([_incidence(sensor, poses, id_values, False)] * reps).tocsr()
+    sure_j = _incidence(sensor, flat, id_values, True)
+    may_j = _incidence(sensor, flat, id_values, False)
+    apart = (np.asarray((sure_i - sure_i.multiply(may_j)).sum(axis=1)).ravel()
+             + np.asarray((sure_j - sure_j.multiply(may_i)).sum(axis=1)).ravel()) > 0
+    same = ~apart & ~world.in_collision(flat)
+    same = same.reshape(reps, len(poses))
     return belief.weights[others] @ same

@@ -15,12 +15,14 @@ from pathlib import Path
 import numpy as np
 
 from ..belief import MultiHypothesisTracker
+from ..belief.consistency import KidnapDetector
 from ..belief.initial import dense_prior, stationary_settle
 from ..config import Config
 from ..errors import ConfigError
 from ..geometry import angle_diff
 from ..models import LandmarkSensor, UnicycleModel
 from ..models.sensor import Detections
+from ..planning.policy import BumpRecovery
 from ..rng import make_streams
 from ..world.loader import check_pose
 from .log import EpisodeLog
@@ -39,6 +41,9 @@ class EpisodeOptions:
     p_miss: float = 0.0  # each visible landmark missed with this probability
     false_positive_rate: float = 0.0  # expected spurious detections per scan
     noise_scale: float = 1.0  # true sensor and motion noise = this times the modelled noise
+    # kidnapping: at simulated time kidnap_at (s) the true robot is carried to kidnap_to (x, y, theta)
+    kidnap_at: float | None = None
+    kidnap_to: tuple | None = None
 
 
 @dataclass
@@ -93,6 +98,14 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
                         ("noise_scale", opt.noise_scale, 0.0 < opt.noise_scale <= 100.0)):
         if not (np.isfinite(v) and ok):
             raise ConfigError(f"--{name.replace('_', '-')}: out of range: {v!r}")
+    kidnap_to = None
+    if (opt.kidnap_at is None) != (opt.kidnap_to is None):
+        raise ConfigError("--kidnap-at and --kidnap-to: give both or neither")
+    if opt.kidnap_at is not None:
+        if not (isinstance(opt.kidnap_at, (int, float)) and np.isfinite(opt.kidnap_at) and opt.kidnap_at >= 0):
+            raise ConfigError(f"--kidnap-at: must be a finite time >= 0 s, got {opt.kidnap_at!r}")
+        kidnap_to = np.array(opt.kidnap_to, dtype=float)
+        check_pose(world, kidnap_to, "--kidnap-to")
     robot = TrueRobot(world, UnicycleModel(world.motion, noise_scale=opt.noise_scale),
                       sensor.with_noise_scale(opt.noise_scale), truth, streams,
                       p_miss=opt.p_miss, false_positive_rate=opt.false_positive_rate)
@@ -113,37 +126,67 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
     decisions = []
     replans = 0
     planning_wall = 0.0
-    localized = belief.is_localized(cfg.tracker.localized_weight)
-    while not localized and t < cfg.max_time - 1e-9:
-        reason = planner.needs_replan(policy, belief, ids_at_plan)
+    loc_w = cfg.tracker.localized_weight
+    localized = belief.is_localized(loc_w)
+    t_localized = t if localized else None  # when the belief last became localized
+    detector = KidnapDetector(cfg.detector)
+    kidnap_t = None  # when the true robot was carried off
+    alarms = []  # (time, the belief still held the truth) per detector alarm
+    reinits = 0
+    patrol = None  # the localized robot's errands while a kidnapping is pending
+
+    def finished():
+        # without a kidnapping the episode ends at localization; with one, at a localization
+        # reached after it (a belief localized before it only misleads the robot)
+        return localized and (opt.kidnap_at is None or (kidnap_t is not None and t_localized > kidnap_t))
+
+    while not finished() and t < cfg.max_time - 1e-9:
+        if opt.kidnap_at is not None and kidnap_t is None and t >= opt.kidnap_at - 1e-9:
+            robot.pose = kidnap_to.copy()
+            kidnap_t = t
+            log.event(t, "kidnap", pose=robot.pose)
+            say(f"t={t:6.1f}s kidnapped to {kidnap_to.round(3).tolist()}")
+        active = planner
+        if localized:  # waiting for the kidnapping: drive to random places on the one estimate
+            if patrol is None:
+                patrol = make_planner("random", world, sensor, motion, tracker, cfg, use_cache=opt.use_cache)
+            active = patrol
+        reason = active.needs_replan(policy, belief, ids_at_plan)
         if reason:
-            d = planner.plan(belief, rng=streams.planner)
-            replans += 1
-            planning_wall += d.wall_s
+            d = active.plan(belief, rng=streams.patrol if active is patrol else streams.planner)
+            if active is planner:
+                replans += 1
+                planning_wall += d.wall_s
+                decisions.append(d)
             policy, ids_at_plan = d.policy, belief.ids.copy()
             if reason == "expected collision":
                 policy.after_collision_replan = True
-            decisions.append(d)
             cands = [{k: v for k, v in c.items()} for c in d.candidates]
             log.event(t, "replan", reason=reason, modes=len(belief), chosen=d.chosen, fallback=d.fallback,
                       wall_s=d.wall_s, candidates=cands, means=belief.means, weights=belief.weights,
-                      covs=belief.covs, ids=belief.ids)
+                      covs=belief.covs, ids=belief.ids, planner=active.name if active is planner else "patrol")
             if d.fallback:
                 log.event(t, "fallback", reason=d.fallback)
             best = d.candidates[d.chosen] if d.chosen >= 0 else None
-            say(f"t={t:6.1f}s replan ({reason}): {len(belief)} modes, "
-                + (f"candidate {d.chosen} of {len(d.candidates)} (mode {best['mode_id']}), score {best['score']:.3f}"
-                   if best else f"fallback: {d.fallback}" if d.fallback else f"{planner.name} motion")
-                + f", {d.wall_s:.2f}s")
+            if active is planner:
+                say(f"t={t:6.1f}s replan ({reason}): {len(belief)} modes, "
+                    + (f"candidate {d.chosen} of {len(d.candidates)} (mode {best['mode_id']}), "
+                       f"score {best['score']:.3f}" if best else f"fallback: {d.fallback}" if d.fallback
+                       else f"{planner.name} motion")
+                    + f", {d.wall_s:.2f}s")
         u = motion.clip_controls(policy.control(belief))
         hit, step_len = robot.move(u)
-        if hit:
+        u_moved = u
+        if hit:  # the bumper stopped the robot: evidence for the modes that expected it, no motion
             collisions += 1
             log.event(t, "collision", pose=robot.pose)
+            belief = tracker.bump(belief, u, world)
+            u_moved = np.zeros(2)
+            policy = BumpRecovery(u, world.motion)  # back off, then replan (replan_reason)
         path_len += step_len
         det = robot.scan()
         n_before = len(belief)
-        belief, info = tracker.step(belief, u, det)
+        belief, info = tracker.step(belief, u_moved, det)
         t += dt
         if info.pruned:
             log.event(t, "prune", ids=info.pruned, modes=len(belief))
@@ -152,9 +195,29 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
         if info.inconsistent:
             log.event(t, "inconsistent", detections=len(det))
         log.step(t, robot.pose, u, hit, det, belief)
-        localized = belief.is_localized(cfg.tracker.localized_weight)
         if len(belief) != n_before:
             say(f"t={t:6.1f}s modes {n_before} -> {len(belief)}")
+        if detector.update(info):
+            # no mode explains the scans: re-initialize global localization from here (the
+            # truth is looked at only to label the alarm for the benchmark, never to act)
+            held = truth_held(belief, robot.pose)
+            alarms.append((t, held))
+            log.event(t, "kidnap_suspected", modes=len(belief), truth_held=held, statistic=cfg.detector.threshold)
+            say(f"t={t:6.1f}s the belief no longer explains the scans: global re-initialization")
+            belief, t, info0 = initialize(world, cfg, tracker, robot, log, t0=t)
+            reinits += 1
+            log.event(t, "init", modes=len(belief), means=belief.means, weights=belief.weights, ids=belief.ids,
+                      **info0)
+            say(f"t={t:6.1f}s re-init: {info0['prior_modes']} prior modes -> {len(belief)}")
+            policy, ids_at_plan = None, belief.ids
+            detector.reset()
+        was = localized
+        localized = belief.is_localized(loc_w)
+        if localized and not was:
+            t_localized = t
+            policy = None  # the localization planner's policy has served its purpose
+        elif was and not localized:
+            policy = None
 
     truth = robot.pose
     b = belief.best()
@@ -173,7 +236,7 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
         "correct": correct,
         "final_error_m": round(err, 6),
         "final_heading_error_rad": round(herr, 6),
-        "time_to_localize_s": round(t, 6) if localized else None,
+        "time_to_localize_s": round(t_localized, 6) if localized else None,
         "path_length_m": round(path_len, 6),
         "replans": int(replans),
         "collisions": int(collisions),
@@ -181,6 +244,16 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
         "wall_s": round(time.perf_counter() - wall0, 6),
         "sim_time_s": round(t, 6),
         "p_miss": opt.p_miss, "false_positive_rate": opt.false_positive_rate, "noise_scale": opt.noise_scale,
+        "kidnap_at": opt.kidnap_at,
+        "kidnap_to": None if kidnap_to is None else [round(float(v), 6) for v in kidnap_to],
+        "kidnap_detected": bool(kidnap_t is not None and any(a >= kidnap_t for a, _ in alarms)),
+        "kidnap_detect_delay_s": next((round(a - kidnap_t, 6) for a, _ in alarms
+                                       if kidnap_t is not None and a >= kidnap_t), None),
+        "detector_alarms": len(alarms),
+        # alarms before any kidnapping while a mode still held the truth (alarms that found the
+        # true mode lost are recoveries, counted in detector_alarms only)
+        "false_alarms": sum(1 for a, held in alarms if held and (kidnap_t is None or a < kidnap_t)),
+        "reinits": reinits,
     }
     if opt.oracle:
         # the bound: initialization, then the shortest travel to a pose that tells the truth apart
@@ -219,12 +292,22 @@ class TrueRobot:
         return False, step
 
 
-def initialize(world, cfg, tracker, robot, log=None):
+def truth_held(belief, pose, max_err: float = 0.2, max_heading_err: float = 0.3) -> bool:
+    """Whether some mode lies within the correctness bounds of the true pose (evaluation only)."""
+    if len(belief) == 0:
+        return False
+    d = np.hypot(*(belief.means[:, :2] - pose[:2]).T)
+    h = np.abs(angle_diff(belief.means[:, 2], pose[2]))
+    return bool(np.any((d <= max_err) & (h <= max_heading_err)))
+
+
+def initialize(world, cfg, tracker, robot, log=None, t0: float = 0.0):
     """Global initialization (paper V-B): a dense prior, then the still robot's scans, each
     applied once, until the mode count is stable. Then, where that view leaves too many modes,
     too few landmarks, or a heading that is poorly pinned down (landmarks on one wall leave the
     heading and the sideways position trading off), turn in place, which is safe for every
-    hypothesis, updating with every scan. Returns (belief, simulated time, info)."""
+    hypothesis, updating with every scan. ``t0`` is the simulated time it starts at. Returns
+    (belief, simulated time at the end, info)."""
     dt = robot.motion.dt
     belief = dense_prior(world, cfg.init)
     n_prior = len(belief)
@@ -237,7 +320,7 @@ def initialize(world, cfg, tracker, robot, log=None):
             yield det
 
     belief, n_updates, history = stationary_settle(belief, tracker, still_scans(), cfg.init)
-    t = dt * len(scans)
+    t = t0 + dt * len(scans)
     seen = sum(len(d) for d in scans)
     if log is not None:
         log.step(t, robot.pose, np.zeros(2), False, scans[-1] if scans else Detections.empty(), belief)

@@ -1,0 +1,107 @@
+"""Kidnapped again: bumper evidence, the kidnap detector, re-initialization (issue 4)."""
+
+import numpy as np
+import pytest
+
+from m3p.belief import GaussianMixtureBelief, MultiHypothesisTracker
+from m3p.belief.consistency import KidnapDetector
+from m3p.belief.tracker import StepInfo
+from m3p.config import DetectorConfig, TrackerConfig
+from m3p.models import LandmarkSensor, UnicycleModel
+from m3p.sim import EpisodeOptions, run_episode
+from m3p.sim.runner import TrueRobot
+from m3p.rng import make_streams
+
+P0 = np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2])
+
+
+def test_a_bump_favours_the_modes_that_expected_it(maze):
+    tr = MultiHypothesisTracker(UnicycleModel(maze.motion), LandmarkSensor(maze), TrackerConfig())
+    # mode 0 a hair from the bottom wall facing it; mode 1 in the open, facing the same way
+    near = [3.4, maze.bounds[1] + maze.robot_radius + 0.005, -np.pi / 2]
+    free = np.array(maze.sample_free(1, rng=np.random.default_rng(0), margin=0.5)[0])
+    free[2] = -np.pi / 2
+    b = GaussianMixtureBelief.uniform(np.array([near, free]), P0)
+    nb = tr.bump(b, np.array([0.25, 0.0]), maze)
+    assert nb.weights[0] / nb.weights[1] == pytest.approx(1.0 / tr.cfg.bump_free_likelihood)
+    assert np.isclose(nb.weights.sum(), 1.0) and len(nb) == 2  # evidence only: nobody removed here
+
+
+def _info(n_matched, unexplained):
+    return StepInfo(n_matched=np.asarray(n_matched), unexplained=np.asarray(unexplained, dtype=float))
+
+
+def test_detector_fires_only_when_no_mode_explains_the_scans():
+    det = KidnapDetector(DetectorConfig())
+    # one mode of two explains everything: never fires
+    assert not any(det.update(_info([3, 0], [0, 3])) for _ in range(500))
+    # the odd miss and clutter of a tracked robot: never fires
+    rng = np.random.default_rng(1)
+    fired = [det.update(_info([rng.integers(1, 4)], [rng.random() < 0.25])) for _ in range(5000)]
+    assert not any(fired)
+    # nothing explained any more: fires within a few scans, then restarts
+    steps = next(k for k in range(1, 50) if det.update(_info([0, 0], [3, 2])))
+    assert steps <= 6 and det.statistic == 0.0
+    assert not KidnapDetector(DetectorConfig(enabled=False)).update(_info([0], [100]))
+
+
+def _track(world, tracker, truth, belief, steps, seed, **faults):
+    """Scans of a still robot at ``truth`` fed to the tracker; returns the detector's alarms."""
+    streams = make_streams(seed)
+    robot = TrueRobot(world, UnicycleModel(world.motion, noise_scale=faults.pop("noise_scale", 1.0)),
+                      tracker.sensor, truth, streams, **faults)
+    det = KidnapDetector(DetectorConfig())
+    alarms = []
+    for k in range(steps):
+        belief, info = tracker.step(belief, np.zeros(2), robot.scan())
+        if det.update(info):
+            alarms.append(k)
+    return alarms
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_detector_is_quiet_on_a_faulty_sensor_and_fires_after_a_kidnapping(maze, seed):
+    sensor = LandmarkSensor(maze)
+    tr = MultiHypothesisTracker(UnicycleModel(maze.motion), sensor, TrackerConfig())
+    rng = np.random.default_rng(seed)
+    poses = maze.sample_free(40, rng=rng, margin=0.05)
+    seen = [p for p in poses if len(sensor.observe(p)) >= 2][:2]
+    truth, elsewhere = seen
+    faults = dict(p_miss=0.2, false_positive_rate=0.1, noise_scale=1.5)
+    b = GaussianMixtureBelief.uniform(truth[None], P0)
+    assert _track(maze, tr, truth, b, 300, seed, **faults) == []  # 30 s of bad scans, no alarm
+    wrong = GaussianMixtureBelief.uniform(elsewhere[None], P0)
+    alarms = _track(maze, tr, truth, wrong, 30, seed, **faults)
+    assert alarms and alarms[0] <= 10, alarms  # within a second
+
+
+def test_kidnapped_after_localizing_it_notices_and_localizes_again(maze, cfg):
+    opt = EpisodeOptions(true_pose=(3.4, 0.6, -1.57), kidnap_at=40.0, kidnap_to=(0.38, 3.1, 1.57))
+    s = run_episode(maze, cfg.__class__(max_time=200.0), seed=21, options=opt).summary
+    replay = "m3p run maze --true-pose 3.4 0.6 -1.57 --kidnap-at 40 --kidnap-to 0.38 3.1 1.57 --seed 21"
+    assert s["kidnap_detected"] and s["kidnap_detect_delay_s"] <= 2.0, f"{replay} -> {s}"
+    assert s["correct"] and s["time_to_localize_s"] > 40.0, f"{replay} -> {s}"
+    assert s["false_alarms"] == 0 and s["reinits"] >= 1
+
+
+@pytest.mark.parametrize("failure", ["no path", "crash"])
+def test_planner_failures_fall_back_to_the_safe_action_and_are_logged(maze, cfg, monkeypatch, tmp_path, failure):
+    import json
+
+    from m3p.errors import PlanningError
+    from m3p.planning.paths import GridPlanner
+
+    def broken(self, search, goal):
+        if failure == "no path":
+            raise PlanningError("no path to the target")
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(GridPlanner, "path", broken)
+    opt = EpisodeOptions(true_pose=(3.4, 0.6, -1.57), out_dir=tmp_path)
+    s = run_episode(maze, cfg.__class__(max_time=15.0), seed=0, options=opt).summary
+    assert s["collisions"] == 0  # the fallback turns in place, safe for every hypothesis
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    falls = [e for e in events if e["type"] == "fallback"]
+    assert falls, "no fallback event"
+    expect = "no candidate" if failure == "no path" else "planner error: ZeroDivisionError"
+    assert all(expect in e["reason"] for e in falls), falls[0]
