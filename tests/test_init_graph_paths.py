@@ -134,3 +134,32 @@ def test_grid_paths_are_collision_free_with_clearance(maze):
         path = gp.path(search, goal)
         pts = np.concatenate([np.linspace(a, b, 100) for a, b in zip(path[:-1], path[1:])])
         assert maze.clearance(pts).min() >= maze.robot_radius
+
+
+def test_the_controller_follows_grid_paths_through_doors_without_touching_a_wall(maze, cfg):
+    # noise-free unicycle under the feedback controller, between random free poses of the maze
+    # (through its 0.255 m doors): the turn-rate limit must not make it cut a corner
+    from m3p.planning.policy import Controller, PathSet
+
+    pc = cfg.planner
+    gp = GridPlanner(FreeGrid(maze, pc.grid_resolution, pc.clearance_margin))
+    ctl = Controller(maze.motion, pc.lookahead, pc.heading_gain)
+    motion = UnicycleModel(maze.motion)
+    rng = np.random.default_rng(7)
+    starts = maze.sample_free(12, rng=rng, margin=pc.clearance_margin + 0.02)
+    goals = maze.sample_free(12, rng=rng, margin=pc.clearance_margin + 0.02)
+    paths = [gp.path(gp.from_start(s), g) for s, g in zip(starts, goals)]
+    ps = PathSet.from_paths(paths, goals[:, 2])
+    x, prog = starts.copy(), np.zeros(len(starts))
+    done = np.zeros(len(starts), dtype=bool)
+    worst = np.inf
+    for _ in range(3000):
+        u, prog, d = ctl.control(x, ps, prog)
+        u[done] = 0.0
+        x = motion.f(x, u)
+        worst = min(worst, float((maze.clearance(x) - maze.robot_radius).min()))
+        done |= d
+        if done.all():
+            break
+    assert done.all(), f"{(~done).sum()} paths not finished"
+    assert worst > 0.0, f"touched a wall (clearance {worst:.4f} m)"

@@ -72,22 +72,23 @@ class Controller:
         s_new = s_proj[np.arange(B), k]
         s_new = np.where(np.isfinite(dist[np.arange(B), k]), s_new, progress)
         progress = np.maximum(progress, s_new)
-        # look-ahead point
-        s_la = np.minimum(progress + self.lookahead, paths.total)
-        j = np.clip((paths.s <= s_la[:, None]).sum(axis=1) - 1, 0, paths.pts.shape[1] - 2)
-        seg = np.maximum(paths.s[np.arange(B), j + 1] - paths.s[np.arange(B), j], 1e-12)
-        f = np.clip((s_la - paths.s[np.arange(B), j]) / seg, 0.0, 1.0)
-        la = paths.pts[np.arange(B), j] + f[:, None] * (paths.pts[np.arange(B), j + 1] - paths.pts[np.arange(B), j])
+        la, e, d_la = self._aim(est, paths, progress, self.lookahead)
         end = paths.pts[:, -1]
         to_end = np.hypot(end[:, 0] - est[:, 0], end[:, 1] - est[:, 1])
         arrived = (progress >= paths.total - 0.05) & (to_end < self.goal_tol)
-        to_la = la - est[:, :2]
-        e = angle_diff(np.arctan2(to_la[:, 1], to_la[:, 0]), est[:, 2])
-        e = np.where(np.hypot(to_la[:, 0], to_la[:, 1]) < 1e-6, 0.0, e)
         remaining = np.maximum(paths.total - progress, to_end)
         v = self.vmax * np.clip(np.cos(e), 0.0, 1.0) * np.clip(remaining / 0.25 + 0.2, 0.0, 1.0)
+        # pure pursuit: the arc through the look-ahead point has curvature 2 sin(e) / d; drive
+        # no faster than the turn-rate limit allows on it, and on the arc to a point three
+        # look-aheads on, so corners are slowed for before they are reached (at full speed the
+        # unicycle turns on a 0.83 m radius and cut the maze's door corners: seed 11 collided)
+        kappa = 2.0 * np.sin(e) / d_la
+        _, e_far, d_far = self._aim(est, paths, progress, 3.0 * self.lookahead)
+        kappa_far = 2.0 * np.sin(e_far) / d_far
+        v = np.minimum(v, self.wmax / np.maximum(np.maximum(np.abs(kappa), np.abs(kappa_far)), 1e-9))
         v = np.where(np.abs(e) > self.turn_in_place, 0.0, v)
-        w = np.clip(self.k * e, -self.wmax, self.wmax)
+        # turn at the arc's rate, or by the heading gain where that is more (slow at a path's end)
+        w = np.clip(np.sign(e) * np.maximum(np.abs(v * kappa), self.k * np.abs(e)), -self.wmax, self.wmax)
         # final alignment to the target's heading
         eh = angle_diff(paths.final_heading, est[:, 2])
         v = np.where(arrived, 0.0, v)
@@ -95,6 +96,23 @@ class Controller:
         done = arrived & (np.abs(eh) < self.heading_tol)
         w = np.where(done, 0.0, w)
         return np.column_stack([v, w]), progress, done
+
+    @staticmethod
+    def _aim(est, paths, progress, ahead):
+        """The path point ``ahead`` metres of arc past ``progress``; the heading error (B,) to it
+        and its distance (B,)."""
+        B = len(est)
+        r = np.arange(B)
+        s_la = np.minimum(progress + ahead, paths.total)
+        j = np.clip((paths.s <= s_la[:, None]).sum(axis=1) - 1, 0, paths.pts.shape[1] - 2)
+        seg = np.maximum(paths.s[r, j + 1] - paths.s[r, j], 1e-12)
+        f = np.clip((s_la - paths.s[r, j]) / seg, 0.0, 1.0)
+        la = paths.pts[r, j] + f[:, None] * (paths.pts[r, j + 1] - paths.pts[r, j])
+        to_la = la - est[:, :2]
+        d = np.hypot(to_la[:, 0], to_la[:, 1])
+        e = angle_diff(np.arctan2(to_la[:, 1], to_la[:, 0]), est[:, 2])
+        e = np.where(d < 1e-6, 0.0, e)
+        return la, e, np.maximum(d, 1e-6)
 
 
 class PathPolicy:
