@@ -127,3 +127,40 @@ def test_likelihood_temper_scales_the_weight_update():
         ratios.append(nb.log_weights[0] - nb.log_weights[1])
     assert ratios[0] > 0
     assert ratios[1] == pytest.approx(0.3 * ratios[0], rel=1e-6)
+
+
+def _reference_merge(means, covs, log_w, threshold):
+    """The textbook greedy, pair by pair: heaviest first, absorb every unabsorbed neighbour."""
+    from m3p.geometry import pose_residual
+
+    M = len(means)
+    order = np.argsort(-log_w, kind="stable")
+    owner = -np.ones(M, dtype=int)
+    for m in order:
+        if owner[m] >= 0:
+            continue
+        owner[m] = m
+        for l in order:
+            if owner[l] >= 0:
+                continue
+            r = pose_residual(means[m], means[l])
+            if r @ np.linalg.solve(covs[m] + covs[l], r) < threshold:
+                owner[l] = m
+    return owner
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_merging_matches_the_sequential_greedy_across_the_seam(seed):
+    rng = np.random.default_rng(seed)
+    M = 400  # above the all-pairs size: the periodic KD-tree path
+    mu = np.column_stack([rng.uniform(0, 0.6, M), rng.uniform(0, 0.6, M),
+                          np.where(rng.random(M) < 0.5, np.pi - 0.1, -np.pi) + rng.uniform(0, 0.1, M)])
+    L = rng.normal(size=(M, 3, 3)) * np.array([0.02, 0.02, 0.1])[None, :, None]
+    P = L @ np.swapaxes(L, 1, 2) + np.diag([1e-4, 1e-4, 1e-3])
+    lw = rng.normal(size=M)
+    owner = _reference_merge(mu, P, lw, 1.0)
+    out_mu, out_P, out_lw, _, out_ids, n = merge_modes(mu, P, lw, np.zeros(M), 1.0, np.arange(M))
+    assert n == M - len(np.unique(owner)) and n > 20  # merges happen, across the +-pi seam too
+    assert sorted(out_ids.tolist()) == sorted(np.unique(owner).tolist())
+    for g, lwg in zip(out_ids, out_lw):  # each group's weight is its members' total
+        np.testing.assert_allclose(lwg, np.logaddexp.reduce(lw[owner == g]))

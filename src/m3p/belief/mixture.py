@@ -8,7 +8,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.special import logsumexp
 
-from ..geometry import pose_residual, wrap_angle
+from ..geometry import TWO_PI, pose_residual, wrap_angle
 
 
 @dataclass
@@ -77,19 +77,30 @@ def merge_modes(means, covs, log_weights, beta, threshold: float, ids=None):
     ids = np.arange(M) if ids is None else ids
     if M < 2 or threshold <= 0:
         return means, covs, log_weights, beta, ids, 0
-    # candidate pairs: KD-tree on positions scaled by the largest position std, then exact test
-    pos_std = np.sqrt(np.maximum(covs[:, 0, 0], covs[:, 1, 1]))
-    radius = 2.0 * np.sqrt(threshold) * float(pos_std.max()) * np.sqrt(2.0)
+    # candidate pairs: for S positive definite, r^T S^-1 r >= r_k^2 / S_kk, so a merging pair is
+    # within sqrt(threshold * S_kk) <= sqrt(2 threshold max P_kk) in every coordinate: a box
+    # query in a KD-tree of scaled (x, y, heading), periodic in heading (checked exactly below)
     if M <= 256:
         i, j = np.triu_indices(M, 1)
     else:
-        pairs = cKDTree(means[:, :2]).query_pairs(radius, output_type="ndarray")
+        scale = np.sqrt(2.0 * threshold * covs[:, [0, 1, 2], [0, 1, 2]].max(axis=0))
+        scale = np.maximum(scale, 1e-12)
+        th_box = TWO_PI / scale[2]
+        pts = np.column_stack([(means[:, 0] - means[:, 0].min()) / scale[0],
+                               (means[:, 1] - means[:, 1].min()) / scale[1],
+                               np.mod((means[:, 2] + np.pi) / scale[2], th_box)])
+        pts[:, 2] = np.where(pts[:, 2] >= th_box, 0.0, pts[:, 2])  # round-off at the seam
+        if th_box > 2.0:
+            tree = cKDTree(pts, boxsize=[np.inf, np.inf, th_box])
+        else:  # heading uncertain beyond a half turn: every heading is a neighbour
+            tree = cKDTree(pts[:, :2])
+        pairs = tree.query_pairs(1.0, p=np.inf, output_type="ndarray")
         if len(pairs) == 0:
             return means, covs, log_weights, beta, ids, 0
         i, j = pairs[:, 0], pairs[:, 1]
     r = pose_residual(means[i], means[j])
     S = covs[i] + covs[j]
-    d2 = np.einsum("ka,ka->k", r, np.linalg.solve(S, r[..., None])[..., 0])
+    d2 = _quad_inv_3x3(S, r)
     close = d2 < threshold
     if not close.any():
         return means, covs, log_weights, beta, ids, 0
@@ -100,19 +111,30 @@ def merge_modes(means, covs, log_weights, beta, threshold: float, ids=None):
     # each pair points from the heavier mode to the lighter one
     heavy = np.where(rank[i] < rank[j], i, j)
     light = np.where(rank[i] < rank[j], j, i)
+    # greedy by weight (the heaviest mode absorbs its unabsorbed lighter neighbours, in weight
+    # order), computed in rounds: a mode is a leader when no heavier neighbour is undecided or a
+    # leader; the same result as the sequential greedy, with array operations per round
+    UNDECIDED, LEADER, ABSORBED = 0, 1, 2
+    state = np.zeros(M, dtype=np.int8)
+    while True:
+        und = state == UNDECIDED
+        if not und.any():
+            break
+        blocked = np.zeros(M, dtype=bool)
+        e = und[heavy] & und[light]
+        blocked[light[e]] = True
+        new = und & ~blocked
+        state[new] = LEADER
+        hit = new[heavy] & (state[light] == UNDECIDED)
+        state[light[hit]] = ABSORBED
+    # an absorbed mode goes to its heaviest leader neighbour
     owner = np.arange(M)
-    absorbed = np.zeros(M, dtype=bool)
-    neighbours = {}
-    for h, l in zip(heavy, light):
-        neighbours.setdefault(int(h), []).append(int(l))
-    for m in order:  # loop over merge groups only (rare after initialization)
-        m = int(m)
-        if absorbed[m] or m not in neighbours:
-            continue
-        for l in neighbours[m]:
-            if not absorbed[l] and owner[l] == l:
-                owner[l] = m
-                absorbed[l] = True
+    e = (state[heavy] == LEADER) & (state[light] == ABSORBED)
+    h, l = heavy[e], light[e]
+    first = np.lexsort((rank[h], l))
+    h, l = h[first], l[first]
+    keep = np.r_[True, l[1:] != l[:-1]]
+    owner[l[keep]] = h[keep]
     groups = np.unique(owner)
     inv = np.searchsorted(groups, owner)
     lw_group = np.full(len(groups), -np.inf)
@@ -132,3 +154,20 @@ def merge_modes(means, covs, log_weights, beta, threshold: float, ids=None):
     out_beta = np.zeros(len(groups))
     np.add.at(out_beta, inv, wn * beta)
     return out_mu, out_P, lw_group, out_beta, ids[groups], int(M - len(groups))
+
+
+def _quad_inv_3x3(S, r):
+    """r^T S^-1 r for stacks of symmetric (3, 3) S and (3,) r, by the adjugate (batched
+    np.linalg.solve on 10^5 tiny systems costs more than the arithmetic)."""
+    a, b, c = S[:, 0, 0], S[:, 0, 1], S[:, 0, 2]
+    d, e, f = S[:, 1, 1], S[:, 1, 2], S[:, 2, 2]
+    A = d * f - e * e
+    B = c * e - b * f
+    C = b * e - c * d
+    D = a * f - c * c
+    E = b * c - a * e
+    F = a * d - b * b
+    det = a * A + b * B + c * C
+    x, y, z = r[:, 0], r[:, 1], r[:, 2]
+    q = A * x * x + D * y * y + F * z * z + 2.0 * (B * x * y + C * x * z + E * y * z)
+    return q / det
