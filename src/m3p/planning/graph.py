@@ -36,9 +36,14 @@ class UniquenessGraph:
 def id_incidence(sensor, poses, id_values) -> sp.csr_matrix:
     """Binary (N, I) matrix: pose n sees some landmark with id id_values[i]."""
     n, l, _ = sensor.visible(poses)
-    col = np.searchsorted(id_values, sensor.lm_ids[l])
-    A = sp.csr_matrix((np.ones(len(n)), (n, col)), shape=(len(poses), len(id_values)))
-    A.data[:] = 1.0  # duplicates (two landmarks of one id) count once: set semantics
+    return incidence_matrix(n, sensor.lm_ids[l], len(poses), id_values)
+
+
+def incidence_matrix(pose_idx, ids, n_poses, id_values) -> sp.csr_matrix:
+    """Binary (n_poses, I) matrix from (pose, id) pairs; an id seen twice from a pose (two
+    landmarks of one id) counts once: set semantics."""
+    col = np.searchsorted(id_values, ids)
+    A = sp.csr_matrix((np.ones(len(pose_idx)), (pose_idx, col)), shape=(n_poses, len(id_values)))
     A.sum_duplicates()
     A.data[:] = 1.0
     return A

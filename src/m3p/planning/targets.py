@@ -20,6 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..geometry import se2_between, se2_compose
+from .graph import incidence_matrix
 
 
 @dataclass
@@ -93,13 +94,7 @@ def _incidence(sensor, poses, id_values, sure: bool):
     n, l, _, clear = sensor.visible_soft(poses, sign * EDGE_RANGE, sign * EDGE_BEARING,
                                          np.full(len(poses), EDGE_SHIFT))
     keep = clear >= 1.0 if sure else clear > 0
-    n, l = n[keep], l[keep]
-    col = np.searchsorted(id_values, sensor.lm_ids[l])
-    A = sp.csr_matrix((np.ones(len(n)), (n, col)), shape=(len(poses), len(id_values)))
-    A.data[:] = 1.0
-    A.sum_duplicates()
-    A.data[:] = 1.0
-    return A
+    return incidence_matrix(n[keep], sensor.lm_ids[l[keep]], len(poses), id_values)
 
 
 def expected_confusion(belief, i, poses, id_values, world, sensor):
