@@ -105,3 +105,18 @@ def test_planner_failures_fall_back_to_the_safe_action_and_are_logged(maze, cfg,
     assert falls, "no fallback event"
     expect = "no candidate" if failure == "no path" else "planner error: ZeroDivisionError"
     assert all(expect in e["reason"] for e in falls), falls[0]
+
+
+def test_a_replan_past_its_wall_clock_cap_is_cut_short_scored_and_logged(maze, cfg, tmp_path):
+    import dataclasses
+    import json
+
+    tight = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, rollout_wall_cap=1e-6),
+                                max_time=8.0)
+    opt = EpisodeOptions(true_pose=(3.4, 0.6, -1.57), out_dir=tmp_path)
+    run_episode(maze, tight, seed=0, options=opt)
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    cut = [e for e in events if e["type"] == "rollouts_truncated"]
+    replans = [e for e in events if e["type"] == "replan" and e["candidates"]]
+    assert cut and replans and all(e["step"] == 1 for e in cut)
+    assert all(np.isfinite(c["score"]) for e in replans for c in e["candidates"])

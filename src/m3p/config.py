@@ -238,6 +238,7 @@ class PlannerConfig(_Validated):
     horizon: float = 60.0  # s, RHC horizon
     rrt_iterations: int = 5000  # RRT* stops on this iteration count
     rrt_wall_cap: float = 1.0  # s, safety cap only (runs repeat when it is not hit)
+    rollout_wall_cap: float = 30.0  # s, safety cap only on a replan's rollouts (logged when hit)
     rrt_range: float = 0.3  # m, RRT* extension length
     clearance_margin: float = 0.015  # m, planned paths keep radius + this from walls
     lookahead: float = 0.15  # m, pure-pursuit look-ahead of the feedback controller
@@ -254,6 +255,7 @@ class PlannerConfig(_Validated):
         "horizon": dict(lo=0, lo_open=True),
         "rrt_iterations": dict(lo=1, integer=True),
         "rrt_wall_cap": dict(lo=0, lo_open=True),
+        "rollout_wall_cap": dict(lo=0, lo_open=True),
         "rrt_range": dict(lo=0, lo_open=True),
         "clearance_margin": dict(lo=0),
         "lookahead": dict(lo=0, lo_open=True),

@@ -201,14 +201,15 @@ class EntropyPlanner(_Baseline):
         ps = PathSet.from_paths(paths, heads)
         ev = evaluate_candidates(belief, np.full(len(cands), i), ps, self.controller, self.tracker, self.sensor,
                                  self.world, horizon_steps=self.horizon_steps, c_fail=self.cfg.c_fail,
-                                 time_weight=0.0)
+                                 time_weight=0.0, wall_cap=self.cfg.rollout_wall_cap)
         gain = weight_entropy(belief.weights) - ev.final_entropy @ belief.weights
         score = gain - self.travel_cost * ev.expected_time - self.cfg.c_fail * ev.collision_prob
         best = int(np.argmax(score))
         for k, c in enumerate(cands):
             c.update(score=float(score[k]), gain=float(gain[k]), collision_prob=float(ev.collision_prob[k]),
                      expected_time=float(ev.expected_time[k]))
-        return Decision(policy=self._path_policy(belief, i, paths[best], heads[best]), candidates=cands, chosen=best)
+        return Decision(policy=self._path_policy(belief, i, paths[best], heads[best]), candidates=cands, chosen=best,
+                        truncated=ev.truncated)
 
 
 def unique_observation_nodes(graph, unique_ids) -> np.ndarray:

@@ -14,6 +14,7 @@ would replan there), when one mode is left, at a collision, or at the horizon.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +29,7 @@ class Evaluation:
     removed: np.ndarray  # (C, M) modes removed with truth j
     steps: int  # time steps simulated
     final_entropy: np.ndarray  # (C, M) entropy (nats) of the mode weights at the rollout's end
+    truncated: int = 0  # the step at which the wall-clock safety cap stopped the rollouts, 0 = never
 
 
 def weight_entropy(w):
@@ -37,8 +39,13 @@ def weight_entropy(w):
 
 
 def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, world, *,
-                        horizon_steps: int, c_fail: float, time_weight: float) -> Evaluation:
-    """cand_modes (C,) mode index of each candidate; paths a PathSet with C rows."""
+                        horizon_steps: int, c_fail: float, time_weight: float,
+                        wall_cap: float | None = None) -> Evaluation:
+    """cand_modes (C,) mode index of each candidate; paths a PathSet with C rows. The rollouts
+    stop at ``horizon_steps`` (so runs repeat); ``wall_cap`` (s) is a safety cap only: past it
+    the rollouts end where they are and are scored as they stand (reported in ``truncated``)."""
+    t_start = time.perf_counter()
+    truncated = 0
     M = len(belief)
     C = len(cand_modes)
     B = C * M
@@ -74,6 +81,9 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
         steps_used[a] = t
         finished = done | hit | ~al[np.arange(len(a)), own[a]] | (al.sum(axis=1) <= 1)
         active[a[finished]] = False
+        if wall_cap is not None and active.any() and time.perf_counter() - t_start > wall_cap:
+            truncated = t
+            break
     removed = (M - alive.sum(axis=1)).reshape(C, M).astype(float)
     w = belief.weights
     penalty = np.where(collided_at > 0, c_fail / np.maximum(collided_at, 1), 0.0).reshape(C, M)
@@ -83,4 +93,4 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     coll = (collided_at.reshape(C, M) > 0) @ w
     ent = weight_entropy(np.where(alive, np.exp(log_w), 0.0)).reshape(C, M)
     return Evaluation(score=score, gain=gain, collision_prob=coll, expected_time=exp_time,
-                      removed=removed, steps=t, final_entropy=ent)
+                      removed=removed, steps=t, final_entropy=ent, truncated=truncated)

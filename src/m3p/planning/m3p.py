@@ -31,6 +31,7 @@ class Decision:
     fallback: str = ""  # why the safe action was taken, if it was
     wall_s: float = 0.0
     n_modes: int = 0
+    truncated: int = 0  # rollout step at which the wall-clock safety cap stopped them (0 = never)
 
 
 class M3PPlanner:
@@ -96,7 +97,8 @@ class M3PPlanner:
         paths = PathSet.from_paths([c["path"] for c in cands], [c["target"][2] for c in cands])
         ev = evaluate_candidates(belief, np.array([c["mode"] for c in cands]), paths, self.controller,
                                  self.tracker, self.sensor, self.world, horizon_steps=self.horizon_steps,
-                                 c_fail=self.cfg.c_fail, time_weight=self.cfg.time_weight)
+                                 c_fail=self.cfg.c_fail, time_weight=self.cfg.time_weight,
+                                 wall_cap=self.cfg.rollout_wall_cap)
         best = int(np.argmax(ev.score))  # every candidate is evaluated at every replan
         for k, c in enumerate(cands):
             c.update(score=float(ev.score[k]), gain=float(ev.gain[k]), collision_prob=float(ev.collision_prob[k]),
@@ -104,7 +106,7 @@ class M3PPlanner:
             c["path"] = np.asarray(c["path"]).tolist()
         c = cands[best]
         policy = PathPolicy(c["mode_id"], np.array(c["path"]), c["target"][2], self.controller, self.horizon_steps)
-        return Decision(policy=policy, candidates=cands, chosen=best)
+        return Decision(policy=policy, candidates=cands, chosen=best, truncated=ev.truncated)
 
     def needs_replan(self, policy, belief, ids_at_plan) -> str:
         """Alg. 1's break conditions; returns the reason, or '' to keep going."""

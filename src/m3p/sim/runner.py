@@ -167,6 +167,8 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
                       covs=belief.covs, ids=belief.ids, planner=active.name if active is planner else "patrol")
             if d.fallback:
                 log.event(t, "fallback", reason=d.fallback)
+            if d.truncated:
+                log.event(t, "rollouts_truncated", step=d.truncated, wall_s=d.wall_s)
             best = d.candidates[d.chosen] if d.chosen >= 0 else None
             if active is planner:
                 say(f"t={t:6.1f}s replan ({reason}): {len(belief)} modes, "
