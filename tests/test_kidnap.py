@@ -120,3 +120,21 @@ def test_a_replan_past_its_wall_clock_cap_is_cut_short_scored_and_logged(maze, c
     replans = [e for e in events if e["type"] == "replan" and e["candidates"]]
     assert cut and replans and all(e["step"] == 1 for e in cut)
     assert all(np.isfinite(c["score"]) for e in replans for c in e["candidates"])
+
+
+def test_a_correct_mode_missing_a_landmark_on_its_view_edge_does_not_fire():
+    # the robot sees nothing; its mode, 0.05 rad off, expects a landmark just inside the field
+    # of view, scan after scan (maze seed 74 fired so): those misses are not sure ones
+    from m3p.world import world_from_dict
+
+    w = world_from_dict({"bounds": [0, 0, 4, 2], "landmarks": [{"id": 1, "x": 2.0, "y": 1.0}]})
+    sensor = LandmarkSensor(w)
+    tr = MultiHypothesisTracker(UnicycleModel(w.motion), sensor, TrackerConfig())
+    fov = sensor.cfg.half_fov
+    truth = np.array([1.0, 1.0, -(fov + 0.02)])
+    assert len(sensor.observe(truth)) == 0
+    mode = truth + [0.0, 0.0, 0.05]
+    b = GaussianMixtureBelief.uniform(mode[None], np.diag([0.01 ** 2, 0.01 ** 2, 0.03 ** 2]))
+    _, info = tr.update_only(b, sensor.observe(truth))
+    assert info.n_predicted[0] == 1  # it does expect the landmark
+    assert _track(w, tr, truth, b, 300, 0) == []

@@ -124,6 +124,8 @@ class TrackerConfig(_Validated):
     # every wall (by bump_margin, or 2 position std if larger) explains it with this likelihood
     bump_free_likelihood: float = 0.05
     bump_margin: float = 0.03  # m
+    # the kidnap detector's misses: only predicted landmarks at least this likely to be detected
+    sure_miss_pd: float = 0.8
 
     SECTION = "tracker"
     RANGES = {
@@ -141,6 +143,7 @@ class TrackerConfig(_Validated):
         "iekf_iterations": dict(lo=1, hi=20, integer=True),
         "bump_free_likelihood": dict(lo=0, hi=1, lo_open=True),
         "bump_margin": dict(lo=0, hi=1),
+        "sure_miss_pd": dict(lo=0, hi=1),
     }
 
     def _extra_checks(self):

@@ -177,7 +177,10 @@ class MultiHypothesisTracker:
         # evidence a mode explains (matched pairs) and evidence it does not (expected detections
         # it missed, weighted by their probability of detection, and detections of map ids it
         # cannot match; an id absent from the map is clutter for every mode, so it is left out)
-        unmatched_pd = pd.copy()
+        # a miss counts only where the mode was sure to see the landmark: a mode 3 degrees off
+        # keeps predicting one on its field of view's edge, scan after scan (measured: the
+        # repeated edge misses of a correct mode fired the detector in ordinary runs)
+        unmatched_pd = np.where(pd >= cfg.sure_miss_pd, pd, 0.0)
         unmatched_pd[k_idx] = 0.0
         in_map = (det_ids >= 0) & np.isin(det_ids, self.sensor.lm_ids)
         n_det_in_map = np.broadcast_to(in_map.sum(axis=1)[:, None], (B, M))
