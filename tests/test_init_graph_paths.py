@@ -163,3 +163,19 @@ def test_the_controller_follows_grid_paths_through_doors_without_touching_a_wall
             break
     assert done.all(), f"{(~done).sum()} paths not finished"
     assert worst > 0.0, f"touched a wall (clearance {worst:.4f} m)"
+
+
+def test_office_mirror_modes_get_a_target_that_tells_them_apart(cfg):
+    # the office's last two modes after a half turn about the corridor's centre (seed 3): only
+    # the end walls' markers tell them apart, far outside R; nodes that see nothing (Alg. 2
+    # weight 0 by vacuity) must not crowd the telling ones out of the shortlist
+    from m3p.world import load_world
+
+    office = load_world("office")
+    s = LandmarkSensor(office)
+    g = build_graph(office, s, cfg.graph, margin=cfg.planner.clearance_margin)
+    b = GaussianMixtureBelief.uniform(np.array([[3.34, 1.59, 2.44], [3.86, 2.01, -0.70]]), np.diag([1e-4] * 3))
+    t = select_targets(b, g, office, s, radius=cfg.planner.neighbourhood_radius)
+    for tl in t:
+        assert tl and tl[0].confusion == 0.0, [x.confusion for x in tl]
+        assert len(s.observe(tl[0].pose)) > 0

@@ -60,7 +60,14 @@ def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 
             alg2 = WC.sum(axis=1) - WC[:, i]
             # shortlist by Alg. 2 weight (then distance), then look at what is expected there
             dist = np.hypot(graph.nodes[cand, 0] - mu[i, 0], graph.nodes[cand, 1] - mu[i, 1])
-            order = np.lexsort((dist, alg2))[:shortlist]
+            # a node that sees nothing has Alg. 2 weight 0 by vacuity, not by uniqueness: ranked
+            # with the others, such nodes filled the shortlist and the telling ones were never
+            # looked at (office, seed 3); the nearest blind nodes stay (seeing nothing where the
+            # other hypothesis would see a landmark is telling too), the rest are seeing nodes
+            blind = graph.n_seen[cand] == 0
+            seeing = np.flatnonzero(~blind)[np.lexsort((dist[~blind], alg2[~blind]))][:shortlist]
+            near_blind = np.flatnonzero(blind)[np.argsort(dist[blind], kind="stable")][:shortlist // 3]
+            order = np.concatenate([seeing, near_blind])
             cand, alg2, dist = cand[order], alg2[order], dist[order]
             conf = expected_confusion(belief, i, graph.nodes[cand], graph.id_values, world, sensor)
             total = float(w.sum() - w[i])
