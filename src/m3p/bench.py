@@ -37,8 +37,8 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-FAULT_KEYS = ("p_miss", "false_positive_rate", "noise_scale")
 NO_FAULTS = {"p_miss": 0.0, "false_positive_rate": 0.0, "noise_scale": 1.0}
+FAULT_KEYS = tuple(NO_FAULTS)
 
 
 def episode_key(rec: dict) -> tuple:
@@ -65,7 +65,7 @@ def run_one(world_spec: str, planner: str, seed: int, max_time: float, faults: d
     except Exception as e:  # recorded, never stops the others
         rec = {"planner": planner, "seed": int(seed), "error": f"{type(e).__name__}: {e}",
                "traceback": traceback.format_exc(limit=5), "wall_s": round(time.perf_counter() - t0, 6),
-               **{k: v for k, v in {**NO_FAULTS, **(faults or {})}.items()}}
+               **NO_FAULTS, **(faults or {})}
     rec["world"] = world_spec
     rec["planner"] = planner
     rec["max_time_s"] = float(max_time)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bench import read_episodes
+from .bench import NO_FAULTS, read_episodes
 
 
 def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -39,8 +39,7 @@ def success(r) -> bool:
 
 def label(r) -> str:
     """The planner's name, with the true robot's faults when there were any."""
-    f = [(k, r.get(k, d)) for k, d in (("p_miss", 0.0), ("false_positive_rate", 0.0), ("noise_scale", 1.0))
-         if r.get(k, d) != d]
+    f = [(k, r.get(k, d)) for k, d in NO_FAULTS.items() if r.get(k, d) != d]
     if not f:
         return r["planner"]
     short = {"p_miss": "miss", "false_positive_rate": "fp", "noise_scale": "noise x"}

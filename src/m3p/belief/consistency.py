@@ -24,9 +24,6 @@ class KidnapDetector:
         self.w_explained = math.log((1.0 - cfg.p_nominal) / (1.0 - cfg.p_lost))
         self.statistic = 0.0
 
-    def reset(self):
-        self.statistic = 0.0
-
     def scan_score(self, n_matched, unexplained) -> float:
         """The scan's log-likelihood ratio for the mode that explains it best (arrays (M,))."""
         n_matched = np.asarray(n_matched, dtype=float)

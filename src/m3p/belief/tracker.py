@@ -44,6 +44,7 @@ class MultiHypothesisTracker:
         self.gate = float(chi2.ppf(cfg.gate_prob, df=2))
         sc = sensor.cfg
         self.log_clutter = np.log(cfg.clutter_rate / (sc.max_range * 2.0 * sc.half_fov))
+        self.map_ids = np.unique(sensor.lm_ids)
 
     # --------------------------------------------------------------- single belief
     def step(self, belief: GaussianMixtureBelief, u, det: Detections, merge: bool = True,
@@ -182,11 +183,9 @@ class MultiHypothesisTracker:
         # repeated edge misses of a correct mode fired the detector in ordinary runs)
         unmatched_pd = np.where(pd >= cfg.sure_miss_pd, pd, 0.0)
         unmatched_pd[k_idx] = 0.0
-        in_map = (det_ids >= 0) & np.isin(det_ids, self.sensor.lm_ids)
-        n_det_in_map = np.broadcast_to(in_map.sum(axis=1)[:, None], (B, M))
-        n_match_in_map = np.bincount(pf[k_idx], minlength=B * M).reshape(B, M)
+        n_det_in_map = ((det_ids >= 0) & np.isin(det_ids, self.map_ids)).sum(axis=1)  # (B,)
         unexplained = (np.bincount(pf, weights=unmatched_pd, minlength=B * M).reshape(B, M)
-                       + np.maximum(n_det_in_map - n_match_in_map, 0))
+                       + np.maximum(n_det_in_map[:, None] - n_match, 0))
 
         # ---- Alg. 3: divergence time beta and the negative-information factor gamma
         diverged = (n_pred != n_det_m) | (n_pred != n_match)

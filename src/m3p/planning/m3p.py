@@ -115,9 +115,8 @@ class M3PPlanner:
 
 
 def replan_reason(policy, belief, ids_at_plan, motion, world, delta_w, check_steps, on_mode_change=True) -> str:
-    """Alg. 1's break conditions, shared by every planner: no policy yet, the policy finished (a bump
-    recovery runs to its end first),
-    the modes changed, the horizon passed, or a live mode is expected to hit an obstacle within
+    """Alg. 1's break conditions, shared by every planner: no policy yet, the policy finished (a
+    bump recovery always runs to its end first), the modes changed, the horizon passed, or a live mode is expected to hit an obstacle within
     ``check_steps`` steps. Returns the reason, or '' to keep going."""
     if policy is None:
         return "start"

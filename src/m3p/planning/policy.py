@@ -72,7 +72,7 @@ class Controller:
         s_new = s_proj[np.arange(B), k]
         s_new = np.where(np.isfinite(dist[np.arange(B), k]), s_new, progress)
         progress = np.maximum(progress, s_new)
-        la, e, d_la = self._aim(est, paths, progress, self.lookahead)
+        e, d_la = self._aim(est, paths, progress, self.lookahead)
         end = paths.pts[:, -1]
         to_end = np.hypot(end[:, 0] - est[:, 0], end[:, 1] - est[:, 1])
         arrived = (progress >= paths.total - 0.05) & (to_end < self.goal_tol)
@@ -83,7 +83,7 @@ class Controller:
         # look-aheads on, so corners are slowed for before they are reached (at full speed the
         # unicycle turns on a 0.83 m radius and cut the maze's door corners: seed 11 collided)
         kappa = 2.0 * np.sin(e) / d_la
-        _, e_far, d_far = self._aim(est, paths, progress, 3.0 * self.lookahead)
+        e_far, d_far = self._aim(est, paths, progress, 3.0 * self.lookahead)
         kappa_far = 2.0 * np.sin(e_far) / d_far
         v = np.minimum(v, self.wmax / np.maximum(np.maximum(np.abs(kappa), np.abs(kappa_far)), 1e-9))
         v = np.where(np.abs(e) > self.turn_in_place, 0.0, v)
@@ -99,7 +99,7 @@ class Controller:
 
     @staticmethod
     def _aim(est, paths, progress, ahead):
-        """The path point ``ahead`` metres of arc past ``progress``; the heading error (B,) to it
+        """The heading error (B,) to the path point ``ahead`` metres of arc past ``progress``,
         and its distance (B,)."""
         B = len(est)
         r = np.arange(B)
@@ -112,7 +112,7 @@ class Controller:
         d = np.hypot(to_la[:, 0], to_la[:, 1])
         e = angle_diff(np.arctan2(to_la[:, 1], to_la[:, 0]), est[:, 2])
         e = np.where(d < 1e-6, 0.0, e)
-        return la, e, np.maximum(d, 1e-6)
+        return e, np.maximum(d, 1e-6)
 
 
 class PathPolicy:

@@ -94,14 +94,16 @@ EDGE_BEARING = np.radians(3.0)
 EDGE_SHIFT = 0.03  # m, sideways test points for occlusion
 
 
-def _incidence(sensor, poses, id_values, sure: bool):
-    """(N, I) binary: pose n surely (every test point, shrunk field of view) or possibly (any
-    test point, widened field of view) sees some landmark with id id_values[i]."""
-    sign = -1.0 if sure else 1.0
-    n, l, _, clear = sensor.visible_soft(poses, sign * EDGE_RANGE, sign * EDGE_BEARING,
-                                         np.full(len(poses), EDGE_SHIFT))
-    keep = clear >= 1.0 if sure else clear > 0
-    return incidence_matrix(n[keep], sensor.lm_ids[l[keep]], len(poses), id_values)
+def _views(sensor, poses, id_values):
+    """Two (N, I) binary matrices from one visibility pass: the ids pose n surely sees (from
+    every test point, range and field of view shrunk by the edges) and possibly sees (from any
+    test point, widened by them)."""
+    n, l, z, clear = sensor.visible_soft(poses, EDGE_RANGE, EDGE_BEARING, np.full(len(poses), EDGE_SHIFT))
+    sc = sensor.cfg
+    sure = (clear >= 1.0) & (z[:, 0] <= sc.max_range - EDGE_RANGE) & (np.abs(z[:, 1]) <= sc.half_fov - EDGE_BEARING)
+    ids = sensor.lm_ids[l]
+    return (incidence_matrix(n[sure], ids[sure], len(poses), id_values),
+            incidence_matrix(n, ids, len(poses), id_values))
 
 
 def expected_confusion(belief, i, poses, id_values, world, sensor):
@@ -116,10 +118,8 @@ def expected_confusion(belief, i, poses, id_values, world, sensor):
     vj = se2_compose(belief.means[others][:, None, :], rel[None, :, :])  # (M-1, n, 3)
     flat = vj.reshape(-1, 3)
     reps = len(others)
-    sure_i = sp.vstack([_incidence(sensor, poses, id_values, True)] * reps).tocsr()
-    may_i = sp.vstack([_incidence(sensor, poses, id_values, False)] * reps).tocsr()
-    sure_j = _incidence(sensor, flat, id_values, True)
-    may_j = _incidence(sensor, flat, id_values, False)
+    sure_i, may_i = (sp.vstack([A] * reps).tocsr() for A in _views(sensor, poses, id_values))
+    sure_j, may_j = _views(sensor, flat, id_values)
     apart = (np.asarray((sure_i - sure_i.multiply(may_j)).sum(axis=1)).ravel()
              + np.asarray((sure_j - sure_j.multiply(may_i)).sum(axis=1)).ravel()) > 0
     same = ~apart & ~world.in_collision(flat)

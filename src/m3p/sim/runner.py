@@ -54,6 +54,7 @@ class Episode:
 
 
 PLANNERS = ("m3p", "random", "spin", "greedy", "entropy")
+CORRECT_M, CORRECT_RAD = 0.2, 0.3  # a localization is correct within these of the truth
 
 
 def make_planner(name, world, sensor, motion, tracker, cfg: Config, path_planner="grid", use_cache=True):
@@ -204,28 +205,26 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
             # truth is looked at only to label the alarm for the benchmark, never to act)
             held = truth_held(belief, robot.pose)
             alarms.append((t, held))
-            log.event(t, "kidnap_suspected", modes=len(belief), truth_held=held, statistic=cfg.detector.threshold)
+            log.event(t, "kidnap_suspected", modes=len(belief), truth_held=held, threshold=cfg.detector.threshold)
             say(f"t={t:6.1f}s the belief no longer explains the scans: global re-initialization")
             belief, t, info0 = initialize(world, cfg, tracker, robot, log, t0=t)
             reinits += 1
             log.event(t, "init", modes=len(belief), means=belief.means, weights=belief.weights, ids=belief.ids,
                       **info0)
             say(f"t={t:6.1f}s re-init: {info0['prior_modes']} prior modes -> {len(belief)}")
-            policy, ids_at_plan = None, belief.ids
-            detector.reset()
+            policy, ids_at_plan = None, belief.ids  # (the detector restarts itself on firing)
         was = localized
         localized = belief.is_localized(loc_w)
-        if localized and not was:
-            t_localized = t
-            policy = None  # the localization planner's policy has served its purpose
-        elif was and not localized:
+        if localized != was:  # the planner changes (localization <-> errands): start afresh
             policy = None
+            if localized:
+                t_localized = t
 
     truth = robot.pose
     b = belief.best()
     err = float(np.hypot(*(belief.means[b, :2] - truth[:2])))
     herr = float(abs(angle_diff(belief.means[b, 2], truth[2])))
-    correct = bool(localized and err <= 0.2 and herr <= 0.3)
+    correct = bool(localized and err <= CORRECT_M and herr <= CORRECT_RAD)
     if localized:
         log.event(t, "localized", mode=int(belief.ids[b]), error_m=err, heading_error_rad=herr)
     summary = {
@@ -260,7 +259,7 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
     if opt.oracle:
         # the bound: initialization, then the shortest travel to a pose that tells the truth apart
         summary["oracle_time_s"] = oracle_s
-        summary["oracle_ratio"] = (round(t / oracle_s, 6) if localized and oracle_s else None)
+        summary["oracle_ratio"] = (round(t_localized / oracle_s, 6) if localized and oracle_s else None)
     log.close()
     if out:
         log.save(out / "log.npz", world)
@@ -294,13 +293,11 @@ class TrueRobot:
         return False, step
 
 
-def truth_held(belief, pose, max_err: float = 0.2, max_heading_err: float = 0.3) -> bool:
+def truth_held(belief, pose) -> bool:
     """Whether some mode lies within the correctness bounds of the true pose (evaluation only)."""
-    if len(belief) == 0:
-        return False
     d = np.hypot(*(belief.means[:, :2] - pose[:2]).T)
     h = np.abs(angle_diff(belief.means[:, 2], pose[2]))
-    return bool(np.any((d <= max_err) & (h <= max_heading_err)))
+    return bool(np.any((d <= CORRECT_M) & (h <= CORRECT_RAD)))
 
 
 def initialize(world, cfg, tracker, robot, log=None, t0: float = 0.0):
