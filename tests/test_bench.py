@@ -34,6 +34,48 @@ def test_wilson_interval_matches_the_textbook():
     lo, hi = wilson(95, 100)
     assert lo == pytest.approx(0.8882, abs=1e-3) and hi == pytest.approx(0.9785, abs=1e-3)
     assert wilson(0, 10)[0] == 0.0 and wilson(10, 10)[1] == pytest.approx(1.0)
+    for n in range(1, 60):  # the interval always holds the rate (a planner at 100% or 0% too)
+        for k in range(n + 1):
+            lo, hi = wilson(k, n)
+            assert 0.0 <= lo <= k / n <= hi <= 1.0
+
+
+def _records(world, planner, correct, n=4):
+    return [{"world": world, "planner": planner, "seed": s, "correct": correct, "localized": True,
+             "collisions": 0, "time_to_localize_s": 5.0 + s if correct else None, "replans": 2,
+             "planning_wall_s": 0.4, "path_length_m": 1.0, "sim_time_s": 10.0, "oracle_ratio": 1.5,
+             "replan_detail": [[8, 0.2], [2, 0.1]]} for s in range(n)]
+
+
+def test_report_of_planners_at_100_and_0_percent_draws_every_figure(tmp_path):
+    recs = _records("w", "m3p", True) + _records("w", "spin", False)
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    rep = write_report(tmp_path)
+    assert rep.figure_errors == []
+    assert rep.stats["w"]["m3p"]["success_rate"] == 1.0 and rep.stats["w"]["spin"]["success_rate"] == 0.0
+    for f in ("report.md", "success.png", "time_to_localize.png", "planning_time.png"):
+        assert (tmp_path / f).stat().st_size > 0
+
+
+def test_a_failing_figure_costs_neither_the_report_nor_the_episodes(tmp_path, monkeypatch, capsys):
+    from m3p import cli, report
+
+    recs = _records("w", "m3p", True)
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+
+    def broken(*a):
+        raise ValueError("drawing failed")
+
+    monkeypatch.setitem(report.FIGURES, "success.png", broken)
+    monkeypatch.setattr(cli.os, "_exit", lambda code: (_ for _ in ()).throw(SystemExit(code)))
+    with pytest.raises(SystemExit) as ex:
+        cli.main(["report", str(tmp_path), "--json"])
+    assert ex.value.code == 1
+    out, err = capsys.readouterr()
+    assert json.loads(out)["worlds"]["w"]["planners"]["m3p"]["success_rate"] == 1.0
+    assert err.strip().splitlines() == ["m3p: error: success.png not written: ValueError: drawing failed"]
+    assert "success.png not written" in (tmp_path / "report.md").read_text()
+    assert (tmp_path / "time_to_localize.png").exists() and len(read_episodes(tmp_path / "episodes.jsonl")) == 4
 
 
 def test_bench_records_as_it_goes_resumes_and_reports(tmp_path):
@@ -52,8 +94,9 @@ def test_bench_records_as_it_goes_resumes_and_reports(tmp_path):
     assert len(read_episodes(out / "episodes.jsonl")) == 2  # one kept, one rerun, the torn line skipped
     same = {(x["planner"], x["seed"]): x["correct"] for x in recs}
     assert {(x["planner"], x["seed"]): x["correct"] for x in again} == same  # seeds fix the episodes
-    stats = write_report(out)
-    js = bench_json(stats)
+    rep = write_report(out)
+    assert rep.figure_errors == []
+    js = bench_json(rep.stats)
     p = js["worlds"][WORLD]["planners"]["m3p"]
     assert {"episodes", "success_rate", "median_time_to_localize_s", "median_oracle_ratio",
             "collisions", "median_replan_wall_s"} <= set(p)
@@ -94,7 +137,7 @@ def test_faults_are_part_of_an_episodes_identity(tmp_path):
     assert len(read_episodes(tmp_path / "episodes.jsonl")) == 2  # both kept, neither skipped the other
     again = run_bench([WORLD], ["spin"], [0], tmp_path, max_time=3.0, faults=faults, progress=False)
     assert again == faulty and len(read_episodes(tmp_path / "episodes.jsonl")) == 2  # resumed: nothing rerun
-    stats = write_report(tmp_path)
+    stats = write_report(tmp_path).stats
     assert set(stats[WORLD]) == {"spin", "spin (miss 0.2, fp 0.1, noise x1.5)"}
     with pytest.raises(ConfigError, match="faults"):
         run_bench([WORLD], ["spin"], [0], tmp_path, faults={"p_mis": 0.2}, progress=False)

@@ -183,17 +183,17 @@ def _dispatch(args):
                          faults=dict(p_miss=args.p_miss, false_positive_rate=args.false_positive_rate,
                                      noise_scale=args.noise_scale))
         cmd = "m3p " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("m3p") else None
-        stats = write_report(args.out, command=cmd)
-        print(json.dumps(bench_json(stats)) if args.json else f"{len(recs)} episodes; wrote {args.out}/report.md")
-        return 0
+        rep = write_report(args.out, command=cmd)
+        print(json.dumps(bench_json(rep.stats)) if args.json else f"{len(recs)} episodes; wrote {args.out}/report.md")
+        return _figure_errors(rep.figure_errors)
     if args.cmd == "report":
         from .report import bench_json, write_report
 
         if not (args.dir / "episodes.jsonl").exists():
             raise ConfigError(f"{args.dir}: no episodes.jsonl here")
-        stats = write_report(args.dir)
-        print(json.dumps(bench_json(stats)) if args.json else f"wrote {args.dir}/report.md")
-        return 0
+        rep = write_report(args.dir)
+        print(json.dumps(bench_json(rep.stats)) if args.json else f"wrote {args.dir}/report.md")
+        return _figure_errors(rep.figure_errors)
     if args.cmd == "world":
         from .world.generate import rooms_world, write_world
 
@@ -229,10 +229,11 @@ def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_t
     ep = run_episode(world, cfg, seed=seed, options=EpisodeOptions(
         true_pose=tuple(true_pose) if true_pose is not None else None, planner=planner,
         path_planner=path_planner, out_dir=out, progress=progress, **(faults or {})))
+    errors = []
     if out is not None:
         from .viz.plots import write_run_figures
 
-        write_run_figures(out, animation=animation)
+        errors = write_run_figures(out, animation=animation)
     if as_json:
         print(json.dumps(ep.summary))
     else:
@@ -241,7 +242,15 @@ def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_t
         if out is not None:
             extra = "" if not animation else ", episode.gif"
             print(f"wrote {out}/summary.json, log.npz, events.jsonl, summary.png, modes.png{extra}")
-    return 0
+    return _figure_errors(errors)
+
+
+def _figure_errors(errors) -> int:
+    """One line per figure that failed; exit status 1 then (the episodes and summaries are
+    written), 0 when every figure was drawn."""
+    for e in errors:
+        sys.stderr.write(f"m3p: error: {e}\n")
+    return 1 if errors else 0
 
 
 if __name__ == "__main__":

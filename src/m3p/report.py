@@ -7,23 +7,24 @@ success rate.
 
 from __future__ import annotations
 
-import math
 from collections import defaultdict
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import binomtest
 
 from .bench import NO_FAULTS, read_episodes
 
 
-def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+def wilson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The Wilson score interval of k successes in n trials (scipy.stats), clipped to [0, 1]
+    and always containing k / n (the bound can land a rounding error past the rate)."""
     if n == 0:
         return (0.0, 1.0)
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
     p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
+    return (min(max(0.0, float(ci.low)), p), max(min(1.0, float(ci.high)), p))
 
 
 def _q(vals):
@@ -99,10 +100,33 @@ def _fmt(q, unit="", nd=1):
     return f"{q[1]:.{nd}f}{unit} [{q[0]:.{nd}f}, {q[2]:.{nd}f}]"
 
 
-def write_report(directory: Path, command: str | None = None) -> dict:
+@dataclass
+class Report:
+    stats: dict  # {world: {planner label: stats}}, as summarize
+    figure_errors: list = field(default_factory=list)  # one line per figure that could not be drawn
+
+
+def write_report(directory: Path, command: str | None = None) -> Report:
+    """report.md first, then each plot on its own: a figure that fails is named in the
+    returned ``figure_errors`` (and in report.md) and costs nothing else."""
     directory = Path(directory)
     records = read_episodes(directory / "episodes.jsonl")
     stats = summarize(records)
+    lines = _report_lines(stats, records, command)
+    (directory / "report.md").write_text("\n".join(lines))
+    errors = []
+    for name, draw in FIGURES.items():
+        try:
+            draw(directory / name, records, stats)
+        except Exception as e:  # a figure never costs the report or the episodes
+            errors.append(f"{name} not written: {type(e).__name__}: {e}")
+    if errors:
+        lines += ["Figures that could not be drawn:", ""] + [f"- {e}" for e in errors] + [""]
+        (directory / "report.md").write_text("\n".join(lines))
+    return Report(stats, errors)
+
+
+def _report_lines(stats, records, command):
     lines = ["# Benchmark report", ""]
     if command:
         lines += ["Command:", "", "```", command, "```", ""]
@@ -130,32 +154,39 @@ def write_report(directory: Path, command: str | None = None) -> dict:
         lines.append("")
     lines += ["![success](success.png)", "", "![time to localize](time_to_localize.png)", "",
               "![planning time](planning_time.png)", ""]
-    (directory / "report.md").write_text("\n".join(lines))
-    _plots(directory, records, stats)
-    return stats
+    return lines
 
 
-def _plots(directory, records, stats):
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _success_plot(path, records, stats):
+    plt = _pyplot()
     worlds = list(stats)
     fig, axes = plt.subplots(1, len(worlds), figsize=(4.5 * len(worlds), 3.6), squeeze=False)
     for ax, w in zip(axes[0], worlds):
         ps = list(stats[w])
-        rate = [100 * stats[w][p]["success_rate"] for p in ps]
-        lo = [rate[i] - 100 * stats[w][p]["success_ci95"][0] for i, p in enumerate(ps)]
-        hi = [100 * stats[w][p]["success_ci95"][1] - rate[i] for i, p in enumerate(ps)]
-        ax.bar(ps, rate, yerr=[lo, hi], capsize=4, color="tab:blue", alpha=0.8)
+        rate = np.array([100 * stats[w][p]["success_rate"] for p in ps])
+        ci = 100 * np.array([stats[w][p]["success_ci95"] for p in ps]).reshape(-1, 2)
+        err = np.maximum(0.0, [rate - ci[:, 0], ci[:, 1] - rate])  # the interval holds the rate
+        ax.bar(ps, rate, yerr=err, capsize=4, color="tab:blue", alpha=0.8)
         ax.set_ylim(0, 105)
         ax.set_title(f"{w}: success (95% Wilson)")
         ax.set_ylabel("% of episodes")
     fig.tight_layout()
-    fig.savefig(directory / "success.png", dpi=110)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
+
+def _time_plot(path, records, stats):
+    plt = _pyplot()
+    worlds = list(stats)
     fig, axes = plt.subplots(1, len(worlds), figsize=(4.5 * len(worlds), 3.6), squeeze=False)
     for ax, w in zip(axes[0], worlds):
         ps = list(stats[w])
@@ -168,9 +199,12 @@ def _plots(directory, records, stats):
         ax.set_title(f"{w}: time to localize (successes)")
         ax.set_ylabel("simulated s")
     fig.tight_layout()
-    fig.savefig(directory / "time_to_localize.png", dpi=110)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
+
+def _planning_time_plot(path, records, stats):
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     for p in sorted({label(r) for r in records}):
         pts = np.array([x for r in records if label(r) == p for x in r.get("replan_detail", [])], dtype=float)
@@ -182,6 +216,9 @@ def _plots(directory, records, stats):
     if ax.get_legend_handles_labels()[0]:
         ax.legend()
     fig.tight_layout()
-    fig.savefig(directory / "planning_time.png", dpi=110)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
+
+FIGURES = {"success.png": _success_plot, "time_to_localize.png": _time_plot,
+           "planning_time.png": _planning_time_plot}

@@ -170,13 +170,23 @@ def episode_animation(arrays, events, out: Path, max_frames: int = 120, fps: int
     plt.close(fig)
 
 
-def write_run_figures(run_dir: Path, animation: bool = True):
+def write_run_figures(run_dir: Path, animation: bool = True) -> list[str]:
+    """summary.png, modes.png and (with ``animation``) episode.gif from a run directory, each on
+    its own: returns one line per figure that could not be drawn; the run's files are untouched."""
     from ..sim.log import load_log
     import json
 
+    run_dir = Path(run_dir)
     arrays, events = load_log(run_dir)
-    summary = json.loads((Path(run_dir) / "summary.json").read_text())
-    summary_figure(arrays, events, summary, Path(run_dir) / "summary.png")
-    modes_figure(arrays, Path(run_dir) / "modes.png")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    figures = {"summary.png": lambda p: summary_figure(arrays, events, summary, p),
+               "modes.png": lambda p: modes_figure(arrays, p)}
     if animation:
-        episode_animation(arrays, events, Path(run_dir) / "episode.gif")
+        figures["episode.gif"] = lambda p: episode_animation(arrays, events, p)
+    errors = []
+    for name, draw in figures.items():
+        try:
+            draw(run_dir / name)
+        except Exception as e:  # a figure never costs the episode's files
+            errors.append(f"{name} not written: {type(e).__name__}: {e}")
+    return errors
