@@ -25,9 +25,12 @@ def _small_world(tmp_path_factory):
 def test_seed_syntax():
     assert parse_seeds("3:6") == [3, 4, 5]
     assert parse_seeds("1,5,9") == [1, 5, 9]
+    assert parse_seeds("5,1,5") == [5, 1]  # a duplicate runs once
     for bad in ["", "a:b", "5:5", "-1,2"]:
         with pytest.raises(ConfigError):
             parse_seeds(bad)
+    with pytest.raises(ConfigError, match="A must be below B"):
+        parse_seeds("5:2")
 
 
 def test_wilson_interval_matches_the_textbook():

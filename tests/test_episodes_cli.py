@@ -126,6 +126,7 @@ def test_bad_worlds_exit_2_with_a_clear_line(tmp_path, name):
     (["run", "maze", "--kidnap-at", "-1", "--kidnap-to", "0.38", "3.1", "1.57"], "--kidnap-at"),
     (["run", "maze", "--kidnap-at", "10", "--kidnap-to", "2.28", "1.89", "0"], "--kidnap-to"),
     (["bench", "maze", "--seeds", "0:1", "--p-miss", "2", "--out", "/tmp/m3p-bad-bench"], "--p-miss"),
+    (["bench", "maze", "--seeds", "5:2", "--out", "/tmp/m3p-bad-bench"], "--seeds: in A:B, A must be below B"),
     (["bench", "maze", "--seeds", "x:y", "--out", "/tmp/m3p-bad-bench"], "--seeds"),
     (["bench", "maze", "--planners", "m3p,nope", "--seeds", "0:1", "--out", "/tmp/m3p-bad-bench"], "--planners"),
     (["report", "/nonexistent-dir"], "episodes.jsonl"),

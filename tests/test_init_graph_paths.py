@@ -3,7 +3,6 @@ import dataclasses
 import numpy as np
 import pytest
 
-from m3p.belief import MultiHypothesisTracker
 from m3p.config import GraphConfig
 from m3p.geometry import angle_diff
 from m3p.models import LandmarkSensor, UnicycleModel
@@ -11,18 +10,20 @@ from m3p.planning.graph import build_graph
 from m3p.planning.paths import FreeGrid, GridPlanner, rrt_star
 from m3p.planning.targets import select_targets
 from m3p.belief import GaussianMixtureBelief
-from m3p.rng import make_streams
-from m3p.sim.runner import TrueRobot, initialize
+from m3p.agent import LocalizationAgent
+from m3p.sim import SimEnv
 from m3p.world import world_from_dict
 
 
 def _settle(world, cfg, truth, seed=0):
-    sensor = LandmarkSensor(world)
-    motion = UnicycleModel(world.motion)
-    tr = MultiHypothesisTracker(motion, sensor, cfg.tracker)
-    robot = TrueRobot(world, motion, sensor, truth, make_streams(seed))
-    b, t, info = initialize(world, cfg, tr, robot)
-    return b, robot.pose
+    """The agent's initialization phase on a simulated robot at ``truth``: (belief, true pose)."""
+    env = SimEnv(world, seed, true_pose=truth)
+    agent = LocalizationAgent(world, "spin", seed, cfg)
+    cmd = agent.step(env.reset())
+    while agent.phase == "initializing":
+        det, odom, bumped = env.step(cmd)
+        cmd = agent.step(det, odom, bumped)
+    return agent.belief, env.pose
 
 
 def _nearest(b, truth):

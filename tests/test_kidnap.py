@@ -9,7 +9,7 @@ from m3p.belief.tracker import StepInfo
 from m3p.config import DetectorConfig, TrackerConfig
 from m3p.models import LandmarkSensor, UnicycleModel
 from m3p.sim import EpisodeOptions, run_episode
-from m3p.sim.runner import TrueRobot
+from m3p.sim.robot import TrueRobot
 from m3p.rng import make_streams
 
 P0 = np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2])

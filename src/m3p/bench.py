@@ -24,16 +24,18 @@ def parse_seeds(text: str) -> list[int]:
     text = text.strip()
     try:
         if ":" in text:
-            a, b = text.split(":")
-            seeds = list(range(int(a), int(b)))
+            a, b = (int(v) for v in text.split(":"))
+            if a >= b:
+                raise ConfigError(f"seeds: in A:B, A must be below B, got {text!r}")
+            seeds = list(range(a, b))
         else:
-            seeds = [int(v) for v in text.split(",") if v.strip()]
+            seeds = list(dict.fromkeys(int(v) for v in text.split(",") if v.strip()))  # duplicates once
     except ValueError:
-        raise ConfigError(f"--seeds: expected A:B or a comma list of integers, got {text!r}") from None
+        raise ConfigError(f"seeds: expected A:B or a comma list of integers, got {text!r}") from None
     if not seeds:
-        raise ConfigError(f"--seeds: {text!r} gives no seed")
+        raise ConfigError(f"seeds: {text!r} gives no seed")
     if min(seeds) < 0:
-        raise ConfigError("--seeds: seeds must be >= 0")
+        raise ConfigError("seeds: must be >= 0")
     return seeds
 
 
@@ -124,11 +126,11 @@ def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor:
 
     for p in planners:
         if p not in PLANNERS:
-            raise ConfigError(f"--planners: unknown planner {p!r} (choose from {', '.join(PLANNERS)})")
+            raise ConfigError(f"planners: unknown planner {p!r} (choose from {', '.join(PLANNERS)})")
     for w in worlds:
         load_world(w)  # bad worlds fail here, with exit 2, before any work
     if workers < 1:
-        raise ConfigError("--workers: must be >= 1")
+        raise ConfigError("workers: must be >= 1")
     faults = {**NO_FAULTS, **(faults or {})}
     if set(faults) != set(FAULT_KEYS):
         raise ConfigError(f"faults: unknown keys {sorted(set(faults) - set(FAULT_KEYS))}")
@@ -155,7 +157,7 @@ def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor:
             elif executor == "dask":
                 _run_dask(tasks, scheduler, max_time, faults, record)
             else:
-                raise ConfigError(f"--executor: must be local or dask, got {executor!r}")
+                raise ConfigError(f"executor: must be local or dask, got {executor!r}")
     if bar:
         bar.close()
     keys = {(w, p, s) + fkey for w in worlds for p in planners for s in seeds}
@@ -186,13 +188,13 @@ def _run_dask(tasks, scheduler, max_time, faults, record):
     try:
         from distributed import Client, as_completed
     except ImportError:
-        raise ConfigError("--executor dask needs the cluster extra: pip install 'm3p[cluster]'") from None
+        raise ConfigError("executor: dask needs the cluster extra: pip install 'm3p[cluster]'") from None
     if not scheduler:
-        raise ConfigError("--executor dask needs --scheduler ADDRESS (e.g. tcp://10.0.0.5:8786)")
+        raise ConfigError("executor: dask needs a scheduler address (e.g. tcp://10.0.0.5:8786)")
     try:
         client = Client(scheduler, timeout=10)
     except (OSError, TimeoutError) as e:
-        raise ConfigError(f"--scheduler: cannot reach {scheduler}: {e}") from None
+        raise ConfigError(f"scheduler: cannot reach {scheduler}: {e}") from None
     try:
         futs = [client.submit(run_one, w, p, s, max_time, faults, pure=False) for w, p, s in tasks]
         for f in as_completed(futs):

@@ -16,11 +16,12 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 from pathlib import Path
 
 from .errors import ConfigError, M3PError
-from .sim.runner import PLANNERS
+from .planning.registry import PLANNERS
 
 DEMO_POSE = (3.4, 0.6, -1.57)
 
@@ -71,6 +72,19 @@ def _seed(s):
     if v < 0:
         raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {s!r}")
     return v
+
+
+# the library names its arguments; a person typed these options
+_OPTION_OF = {name: "--" + name.replace("_", "-") for name in
+              ("true_pose", "kidnap_at", "kidnap_to", "p_miss", "false_positive_rate", "noise_scale")}
+_LEADING = {name: "--" + name for name in ("seeds", "planners", "workers", "executor", "scheduler")}
+
+
+def _in_flags(message: str) -> str:
+    """A library error in the command line's words (``kidnap_to`` -> ``--kidnap-to``; a
+    message opening with ``seeds:`` -> ``--seeds:``)."""
+    message = re.sub(r"\b(" + "|".join(_OPTION_OF) + r")\b", lambda m: _OPTION_OF[m.group(1)], message)
+    return re.sub(r"^(" + "|".join(_LEADING) + r"):", lambda m: _LEADING[m.group(1)] + ":", message)
 
 
 def build_parser():
@@ -142,7 +156,7 @@ def main(argv=None):
     try:
         code = _dispatch(args)
     except M3PError as e:
-        sys.stderr.write(f"m3p: error: {e}\n")
+        sys.stderr.write(f"m3p: error: {_in_flags(str(e))}\n")
         code = 2
     except KeyboardInterrupt:
         sys.stderr.write("m3p: interrupted\n")

@@ -1,7 +1,9 @@
 """Speed benchmarks behind `m3p perf [--json]`: medians over repeats on this machine.
 
-Targets (issue 2): replan_maze_8_modes_s <= 2.0, init_maze_s <= 5, graph_build_10000_s <= 3,
-belief_step_10000_modes_s <= 0.05, episode_maze_wall_over_sim <= 1.0. Static precomputations
+Targets: replan_maze_8_modes_s <= 2.0, init_maze_s <= 5, graph_build_10000_s <= 3,
+belief_step_10000_modes_s <= 0.05, episode_maze_wall_over_sim <= 1.0. The agent's cycle on a
+robot: agent_step_track_s (tracking 8 modes, no replan) and agent_step_replan_s (a cycle that
+replans; agent_step_replan_max_s the worst seen), from the paper's 8-mode belief in the maze. Static precomputations
 (the visibility map, the graph) are cached on disk; the graph benchmark builds without the cache.
 """
 
@@ -23,11 +25,40 @@ def _median_time(fn, repeats):
     return float(np.median(ts)), out
 
 
+def _initialized(world, cfg, pose, seed=0, context=None):
+    """(agent, env) right after the agent's initialization at ``pose``."""
+    from .agent import LocalizationAgent
+    from .sim import SimEnv
+
+    env = SimEnv(world, seed, true_pose=pose)
+    agent = LocalizationAgent(world, "m3p", seed, cfg, context=context)
+    cmd = agent.observe(env.reset())
+    while agent.phase == "initializing":
+        det, odom, bumped = env.step(cmd)
+        cmd = agent.observe(det, odom, bumped)
+    return agent, env
+
+
+def _agent_cycles(agent, env, steps: int):
+    """Wall time of each agent.step of ``steps`` cycles, split into cycles with and without a replan."""
+    t0 = time.perf_counter()
+    cmd = agent.decide()  # the first replan, on the whole initial belief
+    replan, track = [time.perf_counter() - t0], []
+    for _ in range(steps):
+        if agent.localized:
+            break
+        det, odom, bumped = env.step(cmd)
+        n = len(agent.decisions)
+        t0 = time.perf_counter()
+        cmd = agent.step(det, odom, bumped)
+        (replan if len(agent.decisions) > n else track).append(time.perf_counter() - t0)
+    return replan, track
+
+
 def run_perf(repeats: int = 3, log=lambda s: None) -> dict:
-    from .belief import GaussianMixtureBelief, MultiHypothesisTracker
-    from .belief.initial import dense_prior, stationary_settle
+    from .agent import make_context
+    from .belief import GaussianMixtureBelief
     from .config import Config, GraphConfig
-    from .models import LandmarkSensor, UnicycleModel
     from .planning.graph import build_graph
     from .planning.m3p import M3PPlanner
     from .sim import EpisodeOptions, run_episode
@@ -35,29 +66,20 @@ def run_perf(repeats: int = 3, log=lambda s: None) -> dict:
 
     cfg = Config()
     world = load_world("maze")
-    sensor = LandmarkSensor(world)
-    motion = UnicycleModel(world.motion)
-    tracker = MultiHypothesisTracker(motion, sensor, cfg.tracker)
     res = {"repeats": repeats}
     truth = np.array([0.38, 3.1, 1.57])
 
-    def init():
-        rng = np.random.default_rng(0)
-        b = dense_prior(world, cfg.init)
-
-        def scans():
-            while True:
-                yield sensor.sample(truth, rng=rng)
-
-        return stationary_settle(b, tracker, scans(), init_cfg)[0]
-
-    init_cfg = cfg.init
-    res["init_maze_s"], b0 = _median_time(init, repeats)
-    log(f"init_maze_s {res['init_maze_s']:.3f} ({len(b0)} modes)")
+    # the agent's whole initialization (dense prior, still scans, turning in place)
+    ctx = make_context(world, cfg)
+    ctx.graph  # (static: read from the cache, not part of the initialization)
+    res["init_maze_s"], (agent0, _) = _median_time(lambda: _initialized(world, cfg, truth, context=ctx), repeats)
+    log(f"init_maze_s {res['init_maze_s']:.3f} ({len(agent0.belief)} modes)")
     # the replan benchmark needs the 8-mode belief: the paper's (untempered) initialization
     # gives it from this pose; the default tempered one may keep a room's twin
-    init_cfg = dataclasses.replace(cfg.init, likelihood_temper=1.0)
-    belief8 = init()
+    paper = dataclasses.replace(cfg, init=dataclasses.replace(cfg.init, likelihood_temper=1.0))
+    agent8, env8 = _initialized(world, paper, truth)
+    belief8 = agent8.belief
+    sensor, tracker = ctx.sensor, ctx.tracker
     res["graph_build_10000_s"], _ = _median_time(
         lambda: build_graph(world, sensor, GraphConfig(n_nodes=10000), use_cache=False), repeats)
     log(f"graph_build_10000_s {res['graph_build_10000_s']:.3f}")
@@ -68,14 +90,22 @@ def run_perf(repeats: int = 3, log=lambda s: None) -> dict:
     res["belief_step_10000_modes_s"], _ = _median_time(lambda: tracker.step(big, np.array([0.2, 0.1]), det), repeats)
     log(f"belief_step_10000_modes_s {res['belief_step_10000_modes_s']:.4f}")
 
-    planner = M3PPlanner(world, sensor, motion, tracker, cfg.planner, cfg.graph)
+    planner = M3PPlanner(ctx)
     res["replan_maze_8_modes_s"], d = _median_time(lambda: planner.plan(belief8, rng=np.random.default_rng(2)), repeats)
     res["replan_maze_8_modes_candidates"] = len(d.candidates)
     log(f"replan_maze_8_modes_s {res['replan_maze_8_modes_s']:.3f} ({len(belief8)} modes, {len(d.candidates)} candidates)")
-    planner_rrt = M3PPlanner(world, sensor, motion, tracker, cfg.planner, cfg.graph, path_planner="rrtstar")
+    planner_rrt = M3PPlanner(ctx, path_planner="rrtstar")
     res["replan_maze_8_modes_rrtstar_s"], _ = _median_time(
         lambda: planner_rrt.plan(belief8, rng=np.random.default_rng(2)), repeats)
     log(f"replan_maze_8_modes_rrtstar_s {res['replan_maze_8_modes_rrtstar_s']:.3f}")
+
+    # one agent cycle on a robot: tracking only, and with a replan (the worst case)
+    replan, track = _agent_cycles(agent8, env8, 300)
+    res["agent_step_replan_s"] = float(np.median(replan)) if replan else None
+    res["agent_step_replan_max_s"] = float(np.max(replan)) if replan else None
+    res["agent_step_track_s"] = float(np.median(track)) if track else None
+    log(f"agent_step_track_s {res['agent_step_track_s']:.4f}, agent_step_replan_s {res['agent_step_replan_s']:.3f} "
+        f"(max {res['agent_step_replan_max_s']:.3f}; {len(track)} tracking and {len(replan)} replanning cycles)")
 
     ratios = []
     for s in range(repeats):

@@ -39,6 +39,10 @@ class GaussianMixtureBelief:
         M = len(means)
         return GaussianMixtureBelief(means, np.broadcast_to(cov, (M, 3, 3)), np.full(M, -np.log(max(M, 1))), np.zeros(M))
 
+    @staticmethod
+    def empty():
+        return GaussianMixtureBelief(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0), np.zeros(0))
+
     def __len__(self):
         return len(self.means)
 

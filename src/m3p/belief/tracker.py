@@ -48,15 +48,16 @@ class MultiHypothesisTracker:
 
     # --------------------------------------------------------------- single belief
     def step(self, belief: GaussianMixtureBelief, u, det: Detections, merge: bool = True,
-             temper: float | None = None):
-        """Predict with control u (2,), update with one scan; prune and merge. ``temper``
-        overrides cfg.likelihood_temper. Returns (new belief, StepInfo)."""
+             temper: float | None = None, dt: float | None = None):
+        """Predict with control u (2,) held for ``dt`` s (default: the motion model's dt),
+        update with one scan; prune and merge. ``temper`` overrides cfg.likelihood_temper.
+        Returns (new belief, StepInfo)."""
         M = len(belief)
         ids = det.ids[None, :]
         z = det.z[None, :, :]
         means, covs, lw, beta, alive, aux = self.step_batch(
             belief.means[None], belief.covs[None], belief.log_weights[None], belief.beta[None],
-            np.ones((1, M), dtype=bool), np.asarray(u, dtype=float)[None], ids, z, temper=temper)
+            np.ones((1, M), dtype=bool), np.asarray(u, dtype=float)[None], ids, z, temper=temper, dt=dt)
         keep = alive[0]
         info = StepInfo(pruned=[int(i) for i in belief.ids[~keep]], n_matched=aux["n_match"][0],
                         n_predicted=aux["n_pred"][0], inconsistent=bool(aux["inconsistent"][0]),
@@ -72,16 +73,16 @@ class MultiHypothesisTracker:
         rest; used by the stationary initialization)."""
         return self.step(belief, np.zeros(2), det, merge=merge, temper=temper)
 
-    def bump(self, belief: GaussianMixtureBelief, u, world) -> GaussianMixtureBelief:
+    def bump(self, belief: GaussianMixtureBelief, u, world, dt: float | None = None) -> GaussianMixtureBelief:
         """Weight update for a bumper contact: the robot tried control u and was stopped (it did
         not move, so the caller then steps the tracker with zero controls). A mode that
         predicts the contact (its mean moved by u comes within the robot radius plus a margin
-        of a wall) keeps its weight; one whose step would have been clear gets
+        of a wall; the step lasts ``dt``, default the model's) keeps its weight; one whose step would have been clear gets
         ``bump_free_likelihood``. Weights stay normalised; no mode is removed here."""
         if len(belief) == 0:
             return belief
         cfg = self.cfg
-        moved = self.motion.f(belief.means, np.broadcast_to(np.asarray(u, dtype=float), (len(belief), 2)))
+        moved = self.motion.f(belief.means, np.broadcast_to(np.asarray(u, dtype=float), (len(belief), 2)), dt=dt)
         pos_std = np.sqrt(np.maximum(belief.covs[:, 0, 0], belief.covs[:, 1, 1]))
         margin = np.maximum(cfg.bump_margin, 2.0 * pos_std)
         predicts = world.clearance(moved) < world.robot_radius + margin
@@ -89,26 +90,33 @@ class MultiHypothesisTracker:
         return GaussianMixtureBelief(belief.means, belief.covs, lw, belief.beta, belief.ids)
 
     # --------------------------------------------------------------- batched core
-    def predict(self, means, covs, u):
-        """EKF predict. u broadcasts against means[..., :2]."""
+    def predict_belief(self, belief: GaussianMixtureBelief, u, dt: float | None = None) -> GaussianMixtureBelief:
+        """EKF predict of every mode with control u (2,) held for ``dt`` s; no update."""
+        means, covs = self.predict(belief.means, belief.covs, np.asarray(u, dtype=float), dt=dt)
+        return GaussianMixtureBelief(means, covs, belief.log_weights, belief.beta, belief.ids)
+
+    def predict(self, means, covs, u, dt: float | None = None):
+        """EKF predict. u broadcasts against means[..., :2]; dt defaults to the model's."""
         u = np.broadcast_to(np.asarray(u, dtype=float)[..., None, :] if np.ndim(u) == means.ndim - 1 else u,
                             means.shape[:-1] + (2,))
-        F = self.motion.df_dx(means, u)
-        G = self.motion.df_dw(means, u)
+        F = self.motion.df_dx(means, u, dt)
+        G = self.motion.df_dw(means, u, dt)
         Q = self.motion.Q(u)
-        means = self.motion.f(means, u)
+        means = self.motion.f(means, u, dt=dt)
         covs = F @ covs @ np.swapaxes(F, -1, -2) + G @ Q @ np.swapaxes(G, -1, -2)
         covs = 0.5 * (covs + np.swapaxes(covs, -1, -2))  # symmetrise against round-off
         return means, covs
 
-    def step_batch(self, means, covs, log_w, beta, alive, u, det_ids, det_z, temper: float | None = None):
+    def step_batch(self, means, covs, log_w, beta, alive, u, det_ids, det_z, temper: float | None = None,
+                   dt: float | None = None):
         """One predict + update + prune over B independent mixtures.
 
         u (B, 2); det_ids (B, D) with -1 padding; det_z (B, D, 2). Returns
         (means, covs, log_w, beta, alive, aux) with aux per-mode counts (B, M)."""
         cfg = self.cfg
         B, M = log_w.shape
-        means, covs = self.predict(means, covs, u)
+        dt = self.motion.dt if dt is None else dt
+        means, covs = self.predict(means, covs, u, dt)
         beta = beta.copy()
         log_w = log_w.copy()
 
@@ -190,7 +198,7 @@ class MultiHypothesisTracker:
         # ---- Alg. 3: divergence time beta and the negative-information factor gamma
         diverged = (n_pred != n_det_m) | (n_pred != n_match)
         alpha = np.maximum(1 + n_det_m - n_match, 1 + n_pred - n_match)
-        beta = np.where(diverged, beta + self.motion.dt, 0.0)
+        beta = np.where(diverged, beta + dt, 0.0)
         if cfg.weight_model == "paper":
             ll = ll - np.where(diverged, alpha * beta * cfg.kappa, 0.0)
 

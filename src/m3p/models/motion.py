@@ -21,38 +21,42 @@ class UnicycleModel:
         self.dt = cfg.dt
         self.noise_scale = float(noise_scale)
 
-    def f(self, x, u, w=None):
+    def f(self, x, u, w=None, dt: float | None = None):
+        """The pose after one step of ``dt`` seconds (default: the model's dt)."""
+        dt = self.dt if dt is None else dt
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         v = u[..., 0] if w is None else u[..., 0] + np.asarray(w)[..., 0]
         om = u[..., 1] if w is None else u[..., 1] + np.asarray(w)[..., 1]
         th = x[..., 2]
         out = np.empty(np.broadcast_shapes(x.shape, u.shape[:-1] + (3,)))
-        out[..., 0] = x[..., 0] + v * self.dt * np.cos(th)
-        out[..., 1] = x[..., 1] + v * self.dt * np.sin(th)
-        out[..., 2] = wrap_angle(th + om * self.dt)
+        out[..., 0] = x[..., 0] + v * dt * np.cos(th)
+        out[..., 1] = x[..., 1] + v * dt * np.sin(th)
+        out[..., 2] = wrap_angle(th + om * dt)
         return out
 
-    def df_dx(self, x, u):
+    def df_dx(self, x, u, dt: float | None = None):
         """Jacobian (..., 3, 3) of f with respect to the state, at zero noise."""
+        dt = self.dt if dt is None else dt
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
         F = np.zeros(shape + (3, 3))
         F[..., 0, 0] = F[..., 1, 1] = F[..., 2, 2] = 1.0
-        F[..., 0, 2] = -u[..., 0] * self.dt * np.sin(x[..., 2])
-        F[..., 1, 2] = u[..., 0] * self.dt * np.cos(x[..., 2])
+        F[..., 0, 2] = -u[..., 0] * dt * np.sin(x[..., 2])
+        F[..., 1, 2] = u[..., 0] * dt * np.cos(x[..., 2])
         return F
 
-    def df_dw(self, x, u):
+    def df_dw(self, x, u, dt: float | None = None):
         """Jacobian (..., 3, 2) of f with respect to the noise (n_v, n_omega)."""
+        dt = self.dt if dt is None else dt
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
         G = np.zeros(shape + (3, 2))
-        G[..., 0, 0] = self.dt * np.cos(x[..., 2])
-        G[..., 1, 0] = self.dt * np.sin(x[..., 2])
-        G[..., 2, 1] = self.dt
+        G[..., 0, 0] = dt * np.cos(x[..., 2])
+        G[..., 1, 0] = dt * np.sin(x[..., 2])
+        G[..., 2, 1] = dt
         return G
 
     def noise_std(self, u):
@@ -70,11 +74,11 @@ class UnicycleModel:
         Q[..., 1, 1] = s[..., 1] ** 2
         return Q
 
-    def sample(self, x, u, *, rng: np.random.Generator):
-        """One noisy step of the true robot (noise scaled by ``noise_scale``)."""
+    def sample(self, x, u, *, rng: np.random.Generator, dt: float | None = None):
+        """One noisy step of the true robot (noise scaled by ``noise_scale``) of ``dt`` s."""
         std = self.noise_std(u) * self.noise_scale
         w = rng.standard_normal(std.shape) * std
-        return self.f(x, u, w)
+        return self.f(x, u, w, dt=dt)
 
     def clip_controls(self, u):
         u = np.asarray(u, dtype=float).copy()

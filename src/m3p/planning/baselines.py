@@ -2,7 +2,7 @@
 
 Every planner has ``plan(belief, rng=) -> Decision`` and ``needs_replan(policy, belief,
 ids_at_plan) -> reason``, and sees only the belief; the runner, tracker and initialization are
-shared, so only the choice of motion differs.
+shared, so only the choice of motion differs. Each is built on a PlanningContext.
 
 - ``random``: a Nav2 AMCL user after re-spreading particles: drive the most likely estimate to a
   random collision-free waypoint, turn in place there, repeat.
@@ -17,66 +17,33 @@ shared, so only the choice of motion differs.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from ..errors import PlanningError
 from ..geometry import se2_compose
-from .graph import build_graph
+from .base import Candidate, Decision
 from .infogain import evaluate_candidates, weight_entropy
-from .m3p import Decision, replan_reason
-from .paths import FreeGrid, GridPlanner, path_length
-from .policy import ConstantPolicy, Controller, PathPolicy, PathSet, SequencePolicy, SpinPolicy
+from .m3p import SafePlanner
+from .paths import path_length
+from .policy import ConstantPolicy, PathSet, SequencePolicy
 
 
-class _Baseline:
-    """Shared set-up: free grid, grid paths, the controller, and the safe fallback."""
+class _Baseline(SafePlanner):
+    """The shared parts: the most likely mode's path policies and a full turn in place."""
 
     name = "baseline"
-    replan_on_mode_change = True
-
-    def __init__(self, world, sensor, motion, tracker, cfg, graph_cfg, use_cache: bool = True):
-        self.world, self.sensor, self.motion, self.tracker, self.cfg = world, sensor, motion, tracker, cfg
-        self.grid = FreeGrid(world, cfg.grid_resolution, cfg.clearance_margin)
-        self.gridplanner = GridPlanner(self.grid)
-        self.controller = Controller(world.motion, cfg.lookahead, cfg.heading_gain)
-        self.horizon_steps = int(round(cfg.horizon / motion.dt))
-        self.graph_cfg = graph_cfg
-        self.use_cache = use_cache
-
-    def plan(self, belief, *, rng: np.random.Generator) -> Decision:
-        t0 = time.perf_counter()
-        try:
-            d = self._plan(belief, rng)
-        except PlanningError as e:  # never exit: the safe action, reported
-            d = Decision(policy=self._spin(rng, 1.0), fallback=str(e))
-        except Exception as e:  # a planner bug must not stop the robot either: safe action, logged
-            d = Decision(policy=self._spin(rng, 1.0), fallback=f"planner error: {type(e).__name__}: {e}")
-        d.wall_s = time.perf_counter() - t0
-        d.n_modes = len(belief)
-        return d
-
-    def needs_replan(self, policy, belief, ids_at_plan) -> str:
-        return replan_reason(policy, belief, ids_at_plan, self.motion, self.world, self.tracker.cfg.delta_w,
-                             self.cfg.collision_check_steps, self.replan_on_mode_change)
-
-    def _spin(self, rng, seconds, rate=None):
-        rate = 0.5 * self.motion.cfg.max_turn_rate if rate is None else rate
-        sign = 1.0 if rng.random() < 0.5 else -1.0
-        return SpinPolicy(sign * rate, int(round(seconds / self.motion.dt)))
 
     def _full_turn(self, rng):
-        rate = 0.5 * self.motion.cfg.max_turn_rate
+        rate = 0.5 * self.ctx.motion.cfg.max_turn_rate
         return self._spin(rng, 2.0 * np.pi / rate, rate)
 
     def _path_policy(self, belief, i, path, heading):
-        return PathPolicy(int(belief.ids[i]), np.asarray(path), float(heading), self.controller, self.horizon_steps)
+        return self.ctx.path_policy(int(belief.ids[i]), path, heading)
 
     @staticmethod
-    def _candidate(belief, i, target, path, **extra):
-        return {"mode": int(i), "mode_id": int(belief.ids[i]), "target": [float(v) for v in target],
-                "path": np.asarray(path).tolist(), "path_length": path_length(path), **extra}
+    def _candidate(belief, i, target, path, score=0.0, **extra):
+        return Candidate(int(i), int(belief.ids[i]), np.asarray(target, dtype=float), np.asarray(path),
+                         score=float(score), extra=extra)
 
 
 class RandomWaypointPlanner(_Baseline):
@@ -85,14 +52,14 @@ class RandomWaypointPlanner(_Baseline):
 
     def _plan(self, belief, rng):
         i = belief.best()
-        search = self.gridplanner.from_start(belief.means[i])
+        search = self.ctx.paths.from_start(belief.means[i])
         dist = search[0]
         for _ in range(50):
-            wp = self.world.sample_free(1, rng=rng, margin=self.cfg.clearance_margin)[0]
-            if not np.isfinite(dist[self.gridplanner.cell(wp)]):
+            wp = self.ctx.world.sample_free(1, rng=rng, margin=self.ctx.cfg.clearance_margin)[0]
+            if not np.isfinite(dist[self.ctx.paths.cell(wp)]):
                 continue
             try:
-                path = self.gridplanner.path(search, wp)
+                path = self.ctx.paths.path(search, wp)
             except PlanningError:
                 continue
             if path_length(path) < 0.3:
@@ -112,13 +79,13 @@ class SpinBackupPlanner(_Baseline):
         parts = [self._full_turn(rng)]
         # back up if the most likely estimate has room behind it (as Nav2 checks its costmap)
         i = belief.best()
-        n = int(round(self.backup_distance / self.backup_speed / self.motion.dt))
+        n = int(round(self.backup_distance / self.backup_speed / self.ctx.motion.dt))
         x = belief.means[i][None].copy()
         u = np.array([-self.backup_speed, 0.0])
         clear = True
         for _ in range(n):
-            x = self.motion.f(x, u[None])
-            clear &= bool(self.world.clearance(x)[0] >= self.world.robot_radius + self.cfg.clearance_margin)
+            x = self.ctx.motion.f(x, u[None])
+            clear &= bool(self.ctx.world.clearance(x)[0] >= self.ctx.world.robot_radius + self.ctx.cfg.clearance_margin)
         if clear:
             parts.append(ConstantPolicy(u, n))
         return Decision(policy=SequencePolicy(parts), candidates=[], chosen=-1)
@@ -127,27 +94,26 @@ class SpinBackupPlanner(_Baseline):
 class GreedyUniquePlanner(_Baseline):
     name = "greedy"
 
-    def __init__(self, *a, **k):
-        super().__init__(*a, **k)
-        self.graph = build_graph(self.world, self.sensor, self.graph_cfg, margin=self.cfg.clearance_margin,
-                                 use_cache=self.use_cache)
-        self.unique_nodes = unique_observation_nodes(self.graph, self.world.unique_ids)
+    def __init__(self, ctx):
+        super().__init__(ctx)
+        self.graph = ctx.graph
+        self.unique_nodes = unique_observation_nodes(self.graph, ctx.world.unique_ids)
         self.visited = set()
 
     def _plan(self, belief, rng):
         if len(self.unique_nodes) == 0:
             raise PlanningError("the map has no node with a unique observation")
         i = belief.best()
-        search = self.gridplanner.from_start(belief.means[i])
+        search = self.ctx.paths.from_start(belief.means[i])
         poses = self.graph.nodes[self.unique_nodes]
-        d = search[0][self.gridplanner.cells(poses)]
+        d = search[0][self.ctx.paths.cells(poses)]
         near = np.hypot(*(poses[:, :2] - belief.means[i, :2]).T) < 0.1
         d = np.where(near | np.isin(self.unique_nodes, list(self.visited)), np.inf, d)
         for k in np.argsort(d, kind="stable")[:20]:
             if not np.isfinite(d[k]):
                 break
             try:
-                path = self.gridplanner.path(search, poses[k])
+                path = self.ctx.paths.path(search, poses[k])
             except PlanningError:
                 continue
             node = int(self.unique_nodes[k])
@@ -178,17 +144,17 @@ class EntropyPlanner(_Baseline):
             raise PlanningError("one mode: nothing to disambiguate")
         i = belief.best()
         start = belief.means[i]
-        search = self.gridplanner.from_start(start)
+        search = self.ctx.paths.from_start(start)
         cands, paths, heads = [], [], []
         for rel in self._motion_set():
             goal = se2_compose(start, rel)
             if np.hypot(*rel[:2]) < 1e-9:  # a turn in place
                 path = np.array([start[:2], start[:2] + 1e-3 * np.array([np.cos(goal[2]), np.sin(goal[2])])])
             else:
-                if not self.grid.is_free(*goal[:2]):
+                if not self.ctx.grid.is_free(*goal[:2]):
                     continue
                 try:
-                    path = self.gridplanner.path(search, goal)
+                    path = self.ctx.paths.path(search, goal)
                 except PlanningError:
                     continue
                 if path_length(path) > 2.0 * np.hypot(*rel[:2]) + 0.2:
@@ -199,15 +165,16 @@ class EntropyPlanner(_Baseline):
         if not cands:
             raise PlanningError("no relative motion is free")
         ps = PathSet.from_paths(paths, heads)
-        ev = evaluate_candidates(belief, np.full(len(cands), i), ps, self.controller, self.tracker, self.sensor,
-                                 self.world, horizon_steps=self.horizon_steps, c_fail=self.cfg.c_fail,
-                                 time_weight=0.0, wall_cap=self.cfg.rollout_wall_cap)
+        ctx = self.ctx
+        ev = evaluate_candidates(belief, np.full(len(cands), i), ps, ctx.controller, ctx.tracker, ctx.sensor,
+                                 ctx.world, horizon_steps=ctx.horizon_steps, c_fail=ctx.cfg.c_fail,
+                                 time_weight=0.0, wall_cap=ctx.cfg.rollout_wall_cap)
         gain = weight_entropy(belief.weights) - ev.final_entropy @ belief.weights
-        score = gain - self.travel_cost * ev.expected_time - self.cfg.c_fail * ev.collision_prob
+        score = gain - self.travel_cost * ev.expected_time - self.ctx.cfg.c_fail * ev.collision_prob
         best = int(np.argmax(score))
         for k, c in enumerate(cands):
-            c.update(score=float(score[k]), gain=float(gain[k]), collision_prob=float(ev.collision_prob[k]),
-                     expected_time=float(ev.expected_time[k]))
+            c.score, c.gain = float(score[k]), float(gain[k])
+            c.collision_prob, c.expected_time = float(ev.collision_prob[k]), float(ev.expected_time[k])
         return Decision(policy=self._path_policy(belief, i, paths[best], heads[best]), candidates=cands, chosen=best,
                         truncated=ev.truncated)
 

@@ -118,7 +118,7 @@ class Controller:
 class PathPolicy:
     """The executed policy pi_i: follow a path with the estimate of mode ``mode_id``."""
 
-    kind = "path"
+    finished_reason = "policy finished"  # the replan reason once it is done
 
     def __init__(self, mode_id: int, path, final_heading: float, controller: Controller, horizon_steps: int):
         self.mode_id = int(mode_id)
@@ -163,7 +163,7 @@ class PathPolicy:
 class ConstantPolicy:
     """A fixed control for a number of steps (open loop)."""
 
-    kind = "constant"
+    finished_reason = "done"
     mode_id = -1
 
     def __init__(self, u, steps: int):
@@ -183,7 +183,7 @@ class ConstantPolicy:
 class SpinPolicy(ConstantPolicy):
     """The safe fallback: turn in place (safe for every hypothesis of a disc robot)."""
 
-    kind = "spin"
+    finished_reason = "fallback done"
 
     def __init__(self, turn_rate: float, steps: int):
         super().__init__([0.0, turn_rate], steps)
@@ -195,7 +195,7 @@ class BumpRecovery(ConstantPolicy):
     just came from there, so that space was free), then hand back to the planner. A plan made
     from a pose touching a wall would collide under every hypothesis at its first step."""
 
-    kind = "backup"
+    finished_reason = "backed off"
 
     def __init__(self, blocked_u, motion_cfg, distance: float = 0.1):
         v = float(blocked_u[0])
@@ -207,7 +207,7 @@ class BumpRecovery(ConstantPolicy):
 class SequencePolicy:
     """Policies one after another (a waypoint then a turn in place; a spin then a back-up)."""
 
-    kind = "sequence"
+    finished_reason = "done"
 
     def __init__(self, parts):
         self.parts = list(parts)

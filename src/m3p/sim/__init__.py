@@ -1,5 +1,6 @@
-"""Simulation: the true robot and sensor, the episode runner, the episode log and its metrics."""
+"""Simulation: the true robot and its world (SimEnv), the episode runner, the log, the metrics."""
 
-from .runner import run_episode, Episode, EpisodeOptions
+from .env import SimEnv
+from .runner import Episode, EpisodeOptions, run_episode
 
-__all__ = ["run_episode", "Episode", "EpisodeOptions"]
+__all__ = ["SimEnv", "run_episode", "Episode", "EpisodeOptions"]

@@ -4,11 +4,14 @@
 log.npz (N steps; variable-size parts flattened with offsets, row k in [off[k], off[k+1])):
   t (N,) s; true_pose (N, 3); u (N, 2); collided (N,) bool;
   det_offsets (N+1,), det_ids (D,), det_z (D, 2);
-  mode_offsets (N+1,), mode_ids (Q,), means (Q, 3), covs (Q, 3, 3), log_weights (Q,), beta (Q,)
+  mode_offsets (N+1,), mode_ids (Q,), means (Q, 3), covs (Q, 3, 3), log_weights (Q,), beta (Q,);
+  mode_count (N,) the number of modes at each step (a step with more than LOG_MODES_MAX modes,
+  the dense prior of an initialization, keeps its count only)
   landmark_xy, landmark_ids, walls, bounds: the world, for plotting without the world file.
-events.jsonl: one object a line with "t" and "type": init, prune, merge, replan (with every
-  candidate, its path, target and score, and the chosen index), fallback, inconsistent,
-  collision, localized.
+events.jsonl: one object a line with "t" and "type": the agent's events (init, replan with every
+  candidate, its path, target and score and the chosen index, fallback, rollouts_truncated,
+  prune, merge, inconsistent, bump, kidnap_suspected labelled ``truth_held``, reset, localized)
+  and the simulator's (kidnap, collision, and result: the final localization against the truth).
 """
 
 from __future__ import annotations
@@ -18,12 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
+LOG_MODES_MAX = 2000  # a step with more modes keeps only their count
+
 
 class EpisodeLog:
     def __init__(self, events_path: Path | None = None):
         self.t, self.true_pose, self.u, self.collided = [], [], [], []
         self.det_ids, self.det_z, self.det_n = [], [], []
         self.mode_ids, self.means, self.covs, self.logw, self.beta, self.mode_n = [], [], [], [], [], []
+        self.mode_count = []
         self.events = []
         self._fh = None
         if events_path is not None:  # written as they happen: an interrupted run keeps them
@@ -38,6 +44,9 @@ class EpisodeLog:
         self.det_ids.append(det.ids)
         self.det_z.append(det.z)
         self.det_n.append(len(det))
+        self.mode_count.append(len(belief))
+        if len(belief) > LOG_MODES_MAX:
+            belief = belief.subset(np.zeros(len(belief), dtype=bool))
         self.mode_ids.append(belief.ids)
         self.means.append(belief.means)
         self.covs.append(belief.covs)
@@ -69,6 +78,7 @@ class EpisodeLog:
             det_z=cat(self.det_z, (2,)), mode_offsets=offs(self.mode_n),
             mode_ids=cat(self.mode_ids, ()).astype(np.int64), means=cat(self.means, (3,)),
             covs=cat(self.covs, (3, 3)), log_weights=cat(self.logw, ()), beta=cat(self.beta, ()),
+            mode_count=np.array(self.mode_count, dtype=np.int64),
             landmark_xy=world.landmark_xy, landmark_ids=world.landmark_ids, walls=world.walls,
             bounds=world.bounds)
 

@@ -1,8 +1,9 @@
 """The episode runner: the facade ``run_episode(world, config, seed=0)``.
 
-The true robot moves with noise and senses with noise, from independent streams spawned from
-one seed. The planner only sees the belief (it runs anything with ``plan(belief, rng=)`` and
-``needs_replan``); the truth never leaks into it.
+A :class:`~m3p.sim.env.SimEnv` (the truth) and a :class:`~m3p.agent.LocalizationAgent` (which
+never sees it) step in turn; the runner keeps the clock, the log and the metrics, and ends the
+episode at localization (with a kidnapping scheduled: at a localization reached after it) or
+at ``config.max_time``.
 """
 
 from __future__ import annotations
@@ -14,18 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..belief import MultiHypothesisTracker
-from ..belief.consistency import KidnapDetector
-from ..belief.initial import dense_prior, stationary_settle
+from ..agent import INITIALIZING, LocalizationAgent
+from ..belief import GaussianMixtureBelief
 from ..config import Config
-from ..errors import ConfigError
-from ..geometry import angle_diff
-from ..models import LandmarkSensor, UnicycleModel
-from ..models.sensor import Detections
-from ..planning.policy import BumpRecovery
-from ..rng import make_streams
-from ..world.loader import check_pose
+from ..planning.registry import PLANNERS  # noqa: F401 (re-exported: the planners by name)
+from .env import SimEnv
 from .log import EpisodeLog
+from .metrics import CORRECT_M, CORRECT_RAD, is_correct, pose_errors, truth_held  # noqa: F401
 
 
 @dataclass
@@ -53,292 +49,171 @@ class Episode:
     decisions: list = field(default_factory=list)
 
 
-PLANNERS = ("m3p", "random", "spin", "greedy", "entropy")
-CORRECT_M, CORRECT_RAD = 0.2, 0.3  # a localization is correct within these of the truth
+def make_env(world, cfg: Config, seed: int, opt: EpisodeOptions) -> SimEnv:
+    return SimEnv(world, seed, true_pose=opt.true_pose, p_miss=opt.p_miss,
+                  false_positive_rate=opt.false_positive_rate, noise_scale=opt.noise_scale,
+                  kidnap_at=opt.kidnap_at, kidnap_to=opt.kidnap_to, start_clearance=cfg.planner.clearance_margin)
 
 
-def make_planner(name, world, sensor, motion, tracker, cfg: Config, path_planner="grid", use_cache=True):
-    if name == "m3p":
-        from ..planning.m3p import M3PPlanner
-
-        return M3PPlanner(world, sensor, motion, tracker, cfg.planner, cfg.graph, path_planner=path_planner,
-                          use_cache=use_cache)
-    from ..planning import baselines as bl
-
-    classes = {"random": bl.RandomWaypointPlanner, "spin": bl.SpinBackupPlanner, "greedy": bl.GreedyUniquePlanner,
-               "entropy": bl.EntropyPlanner}
-    if name in classes:
-        return classes[name](world, sensor, motion, tracker, cfg.planner, cfg.graph, use_cache=use_cache)
-    raise ConfigError(f"planner must be one of {', '.join(PLANNERS)}, got {name!r}")
+def make_agent(world, cfg: Config, seed: int, opt: EpisodeOptions) -> LocalizationAgent:
+    # with a kidnapping scheduled a localized robot runs errands (random waypoints on its one
+    # estimate) instead of stopping, so that there is something to be kidnapped from
+    errands = "random" if opt.kidnap_at is not None else None
+    return LocalizationAgent(world, opt.planner, seed, cfg, path_planner=opt.path_planner,
+                             while_localized=errands, use_cache=opt.use_cache)
 
 
 def run_episode(world, config: Config | None = None, seed: int = 0, options: EpisodeOptions | None = None) -> Episode:
     cfg = config or Config()
     opt = options or EpisodeOptions()
     wall0 = time.perf_counter()
-    streams = make_streams(seed)
-    motion = UnicycleModel(world.motion)
-    sensor = LandmarkSensor(world)
-    tracker = MultiHypothesisTracker(motion, sensor, cfg.tracker)
-    if opt.true_pose is not None:
-        truth = np.array(opt.true_pose, dtype=float)
-        check_pose(world, truth, "--true-pose")
-    else:
-        truth = world.sample_free(1, rng=streams.start, margin=cfg.planner.clearance_margin)[0]
-    true_start = truth.copy()
-    planner = make_planner(opt.planner, world, sensor, motion, tracker, cfg, opt.path_planner, opt.use_cache)
+    env = make_env(world, cfg, seed, opt)
+    agent = make_agent(world, cfg, seed, opt)
     out = Path(opt.out_dir) if opt.out_dir else None
-    log = EpisodeLog(out / "events.jsonl" if out else None)
-    say = opt.progress or (lambda s: None)
-    dt = motion.dt
-    t = 0.0
-    collisions = 0
-    path_len = 0.0
-    for name, v, ok in (("p_miss", opt.p_miss, 0.0 <= opt.p_miss < 1.0),
-                        ("false_positive_rate", opt.false_positive_rate, 0.0 <= opt.false_positive_rate <= 100.0),
-                        ("noise_scale", opt.noise_scale, 0.0 < opt.noise_scale <= 100.0)):
-        if not (np.isfinite(v) and ok):
-            raise ConfigError(f"--{name.replace('_', '-')}: out of range: {v!r}")
-    kidnap_to = None
-    if (opt.kidnap_at is None) != (opt.kidnap_to is None):
-        raise ConfigError("--kidnap-at and --kidnap-to: give both or neither")
-    if opt.kidnap_at is not None:
-        if not (isinstance(opt.kidnap_at, (int, float)) and np.isfinite(opt.kidnap_at) and opt.kidnap_at >= 0):
-            raise ConfigError(f"--kidnap-at: must be a finite time >= 0 s, got {opt.kidnap_at!r}")
-        kidnap_to = np.array(opt.kidnap_to, dtype=float)
-        check_pose(world, kidnap_to, "--kidnap-to")
-    robot = TrueRobot(world, UnicycleModel(world.motion, noise_scale=opt.noise_scale),
-                      sensor.with_noise_scale(opt.noise_scale), truth, streams,
-                      p_miss=opt.p_miss, false_positive_rate=opt.false_positive_rate)
-    belief, t, init_info = initialize(world, cfg, tracker, robot, log)
-    initial_modes = len(belief)
-    oracle_s = None
-    if opt.oracle:
-        from ..planning.oracle import oracle_tools, oracle_travel_time
+    rec = _Recorder(EpisodeLog(out / "events.jsonl" if out else None), opt.progress or (lambda s: None),
+                    agent, env, opt.oracle)
+    det = env.reset()
+    cmd = agent.step(det)
+    rec.after_step(det)
+    n_executed = len(agent.decisions)
+    while not rec.finished(opt.kidnap_at) and env.t < cfg.max_time - 1e-9:
+        issued_while_initializing = agent.phase == INITIALIZING
+        det, odom, bumped = env.step(cmd)
+        rec.after_move(issued_while_initializing)
+        n_executed = len(agent.decisions)  # the plans made so far have been acted on
+        cmd = agent.step(det, odom, bumped)
+        rec.after_step(det)
+    decisions = agent.decisions[:n_executed]  # a plan made at the last scan was never executed
+    summary = rec.summary(world, opt, seed, decisions, time.perf_counter() - wall0)
+    rec.log.close()
+    if out:
+        rec.log.save(out / "log.npz", world)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return Episode(summary=summary, log=rec.log, decisions=decisions)
 
-        graph, grid = oracle_tools(world, sensor, cfg)
-        travel = oracle_travel_time(world, sensor, world.motion, graph, grid, belief, robot.pose)
-        oracle_s = None if travel is None else round(t + travel, 6)
-    log.event(t, "init", modes=initial_modes, means=belief.means, weights=belief.weights, ids=belief.ids, **init_info)
-    say(f"t={t:6.1f}s init: {init_info['prior_modes']} prior modes -> {initial_modes} after "
-        f"{init_info['updates']} scans and {init_info['turn_steps']} turning steps")
 
-    policy, ids_at_plan = None, belief.ids
-    decisions = []
-    replans = 0
-    planning_wall = 0.0
-    loc_w = cfg.tracker.localized_weight
-    localized = belief.is_localized(loc_w)
-    t_localized = t if localized else None  # when the belief last became localized
-    detector = KidnapDetector(cfg.detector)
-    kidnap_t = None  # when the true robot was carried off
-    alarms = []  # (time, the belief still held the truth) per detector alarm
-    reinits = 0
-    patrol = None  # the localized robot's errands while a kidnapping is pending
+class _Recorder:
+    """The runner's bookkeeping: the agent's events into the log (with the truth's labels),
+    one log row per cycle, progress lines, and the metrics of the summary."""
 
-    def finished():
+    def __init__(self, log, say, agent, env, oracle: bool):
+        self.log, self.say, self.agent, self.env = log, say, agent, env
+        self.oracle = oracle
+        self.oracle_s = None
+        self.n_events = 0
+        self.initial_modes = None
+        self.alarms = []  # (time, the belief still held the truth) per detector alarm
+        self.reinits = 0
+        self.collisions = 0
+        self.path_length = 0.0
+        self.t_localized = None  # when the belief last became localized
+        self.was_localized = False
+        self.n_modes = None
+
+    def finished(self, kidnap_at) -> bool:
         # without a kidnapping the episode ends at localization; with one, at a localization
         # reached after it (a belief localized before it only misleads the robot)
-        return localized and (opt.kidnap_at is None or (kidnap_t is not None and t_localized > kidnap_t))
+        k = self.env.kidnapped_at
+        return self.agent.localized and (kidnap_at is None or (k is not None and self.t_localized > k))
 
-    while not finished() and t < cfg.max_time - 1e-9:
-        if opt.kidnap_at is not None and kidnap_t is None and t >= opt.kidnap_at - 1e-9:
-            robot.pose = kidnap_to.copy()
-            kidnap_t = t
-            log.event(t, "kidnap", pose=robot.pose)
-            say(f"t={t:6.1f}s kidnapped to {kidnap_to.round(3).tolist()}")
-        active = planner
-        if localized:  # waiting for the kidnapping: drive to random places on the one estimate
-            if patrol is None:
-                patrol = make_planner("random", world, sensor, motion, tracker, cfg, use_cache=opt.use_cache)
-            active = patrol
-        reason = active.needs_replan(policy, belief, ids_at_plan)
-        if reason:
-            d = active.plan(belief, rng=streams.patrol if active is patrol else streams.planner)
-            if active is planner:
-                replans += 1
-                planning_wall += d.wall_s
-                decisions.append(d)
-            policy, ids_at_plan = d.policy, belief.ids.copy()
-            if reason == "expected collision":
-                policy.after_collision_replan = True
-            cands = [{k: v for k, v in c.items()} for c in d.candidates]
-            log.event(t, "replan", reason=reason, modes=len(belief), chosen=d.chosen, fallback=d.fallback,
-                      wall_s=d.wall_s, candidates=cands, means=belief.means, weights=belief.weights,
-                      covs=belief.covs, ids=belief.ids, planner=active.name if active is planner else "patrol")
-            if d.fallback:
-                log.event(t, "fallback", reason=d.fallback)
-            if d.truncated:
-                log.event(t, "rollouts_truncated", step=d.truncated, wall_s=d.wall_s)
-            best = d.candidates[d.chosen] if d.chosen >= 0 else None
-            if active is planner:
-                say(f"t={t:6.1f}s replan ({reason}): {len(belief)} modes, "
-                    + (f"candidate {d.chosen} of {len(d.candidates)} (mode {best['mode_id']}), "
-                       f"score {best['score']:.3f}" if best else f"fallback: {d.fallback}" if d.fallback
-                       else f"{planner.name} motion")
-                    + f", {d.wall_s:.2f}s")
-        u = motion.clip_controls(policy.control(belief))
-        hit, step_len = robot.move(u)
-        u_moved = u
-        if hit:  # the bumper stopped the robot: evidence for the modes that expected it, no motion
-            collisions += 1
-            log.event(t, "collision", pose=robot.pose)
-            belief = tracker.bump(belief, u, world)
-            u_moved = np.zeros(2)
-            policy = BumpRecovery(u, world.motion)  # back off, then replan (replan_reason)
-        path_len += step_len
-        det = robot.scan()
-        n_before = len(belief)
-        belief, info = tracker.step(belief, u_moved, det)
-        t += dt
-        if info.pruned:
-            log.event(t, "prune", ids=info.pruned, modes=len(belief))
-        if info.merged:
-            log.event(t, "merge", merged=info.merged, modes=len(belief))
-        if info.inconsistent:
-            log.event(t, "inconsistent", detections=len(det))
-        log.step(t, robot.pose, u, hit, det, belief)
-        if len(belief) != n_before:
-            say(f"t={t:6.1f}s modes {n_before} -> {len(belief)}")
-        if detector.update(info):
-            # no mode explains the scans: re-initialize global localization from here (the
-            # truth is looked at only to label the alarm for the benchmark, never to act)
-            held = truth_held(belief, robot.pose)
-            alarms.append((t, held))
-            log.event(t, "kidnap_suspected", modes=len(belief), truth_held=held, threshold=cfg.detector.threshold)
-            say(f"t={t:6.1f}s the belief no longer explains the scans: global re-initialization")
-            belief, t, info0 = initialize(world, cfg, tracker, robot, log, t0=t)
-            reinits += 1
-            log.event(t, "init", modes=len(belief), means=belief.means, weights=belief.weights, ids=belief.ids,
-                      **info0)
-            say(f"t={t:6.1f}s re-init: {info0['prior_modes']} prior modes -> {len(belief)}")
-            policy, ids_at_plan = None, belief.ids  # (the detector restarts itself on firing)
-        was = localized
-        localized = belief.is_localized(loc_w)
-        if localized != was:  # the planner changes (localization <-> errands): start afresh
-            policy = None
-            if localized:
-                t_localized = t
+    def after_move(self, while_initializing: bool):
+        env = self.env
+        if env.last_kidnapped:
+            self.log.event(env.kidnapped_at, "kidnap", pose=env.pose)
+            self.say(f"t={env.kidnapped_at:6.1f}s kidnapped to {env.kidnap_to.round(3).tolist()}")
+        if env.last_bumped:
+            self.collisions += 1
+            self.log.event(env.t - env.dt, "collision", pose=env.pose)
+        if not while_initializing:  # the turning in place of an initialization is not travel
+            self.path_length += env.last_travel
 
-    truth = robot.pose
-    b = belief.best()
-    err = float(np.hypot(*(belief.means[b, :2] - truth[:2])))
-    herr = float(abs(angle_diff(belief.means[b, 2], truth[2])))
-    correct = bool(localized and err <= CORRECT_M and herr <= CORRECT_RAD)
-    if localized:
-        log.event(t, "localized", mode=int(belief.ids[b]), error_m=err, heading_error_rad=herr)
-    summary = {
-        "world": world.name,
-        "planner": opt.planner,
-        "seed": int(seed),
-        "true_start": [round(float(v), 6) for v in true_start],
-        "initial_modes": int(initial_modes),
-        "localized": bool(localized),
-        "correct": correct,
-        "final_error_m": round(err, 6),
-        "final_heading_error_rad": round(herr, 6),
-        "time_to_localize_s": round(t_localized, 6) if localized else None,
-        "path_length_m": round(path_len, 6),
-        "replans": int(replans),
-        "collisions": int(collisions),
-        "planning_wall_s": round(planning_wall, 6),
-        "wall_s": round(time.perf_counter() - wall0, 6),
-        "sim_time_s": round(t, 6),
-        "p_miss": opt.p_miss, "false_positive_rate": opt.false_positive_rate, "noise_scale": opt.noise_scale,
-        "kidnap_at": opt.kidnap_at,
-        "kidnap_to": None if kidnap_to is None else [round(float(v), 6) for v in kidnap_to],
-        "kidnap_detected": bool(kidnap_t is not None and any(a >= kidnap_t for a, _ in alarms)),
-        "kidnap_detect_delay_s": next((round(a - kidnap_t, 6) for a, _ in alarms
-                                       if kidnap_t is not None and a >= kidnap_t), None),
-        "detector_alarms": len(alarms),
-        # alarms before any kidnapping while a mode still held the truth (alarms that found the
-        # true mode lost are recoveries, counted in detector_alarms only)
-        "false_alarms": sum(1 for a, held in alarms if held and (kidnap_t is None or a < kidnap_t)),
-        "reinits": reinits,
-    }
-    if opt.oracle:
-        # the bound: initialization, then the shortest travel to a pose that tells the truth apart
-        summary["oracle_time_s"] = oracle_s
-        summary["oracle_ratio"] = (round(t_localized / oracle_s, 6) if localized and oracle_s else None)
-    log.close()
-    if out:
-        log.save(out / "log.npz", world)
-        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return Episode(summary=summary, log=log, decisions=decisions)
+    def after_step(self, det):
+        agent, env, t = self.agent, self.env, self.env.t
+        b = agent.belief if agent.belief is not None else GaussianMixtureBelief.empty()
+        if agent.phase != INITIALIZING:
+            if self.n_modes is not None and len(b) != self.n_modes:
+                self.say(f"t={t:6.1f}s modes {self.n_modes} -> {len(b)}")
+            self.n_modes = len(b)
+        else:
+            self.n_modes = None
+        for ev in agent.events[self.n_events:]:
+            self._record(ev)
+        self.n_events = len(agent.events)
+        self.log.step(t, env.pose, env.last_u, env.last_bumped, det, b)
+        if agent.localized and not self.was_localized:
+            self.t_localized = t
+        self.was_localized = agent.localized
 
+    def _record(self, ev):
+        env, t = self.env, ev["t"]
+        kind = ev["type"]
+        data = {k: v for k, v in ev.items() if k not in ("t", "type")}
+        if kind == "kidnap_suspected":  # labelled with the truth, for the benchmark only
+            held = truth_held(data.pop("means"), env.pose)
+            self.alarms.append((t, held))
+            data["truth_held"] = held
+            self.say(f"t={t:6.1f}s the belief no longer explains the scans: global re-initialization")
+        self.log.event(t, kind, **data)
+        if kind == "init":
+            self._on_init(ev)
+        elif kind == "replan" and ev["planner"] == self.agent.planner.name:
+            best = next((c for k, c in enumerate(ev["candidates"]) if k == ev["chosen"]), None)
+            self.say(f"t={t:6.1f}s replan ({ev['reason']}): {ev['modes']} modes, "
+                     + (f"candidate {ev['chosen']} of {len(ev['candidates'])} (mode {best['mode_id']}), "
+                        f"score {best['score']:.3f}" if best else f"fallback: {ev['fallback']}" if ev["fallback"]
+                        else f"{ev['planner']} motion")
+                     + f", {ev['wall_s']:.2f}s")
 
-class TrueRobot:
-    """The simulated robot: noisy motion and noisy scans from the episode's own streams."""
+    def _on_init(self, ev):
+        t = ev["t"]
+        if self.initial_modes is None:
+            self.initial_modes = ev["modes"]
+            if self.oracle:
+                from .oracle import oracle_travel_time
 
-    def __init__(self, world, motion, sensor, pose, streams, p_miss: float = 0.0, false_positive_rate: float = 0.0):
-        self.world, self.motion, self.sensor, self.streams = world, motion, sensor, streams
-        self.pose = np.array(pose, dtype=float)
-        self.p_miss, self.false_positive_rate = float(p_miss), float(false_positive_rate)
+                travel = oracle_travel_time(self.agent.context, self.agent.belief, self.env.pose)
+                self.oracle_s = None if travel is None else round(t + travel, 6)
+            self.say(f"t={t:6.1f}s init: {ev['prior_modes']} prior modes -> {ev['modes']} after "
+                     f"{ev['updates']} scans and {ev['turn_steps']} turning steps")
+        else:
+            self.reinits += 1
+            self.say(f"t={t:6.1f}s re-init: {ev['prior_modes']} prior modes -> {ev['modes']}")
 
-    def scan(self):
-        return self.sensor.sample(self.pose, rng=self.streams.sensor, p_miss=self.p_miss,
-                                  false_positive_rate=self.false_positive_rate)
-
-    def move(self, u):
-        """One noisy step with control u. A parked robot (u = 0) does not drift. A step that
-        would touch an obstacle is blocked: the robot stays where it was. Returns
-        (collided, distance travelled)."""
-        if not np.any(u != 0):
-            return False, 0.0
-        moved = self.motion.sample(self.pose, u, rng=self.streams.motion)
-        if self.world.in_collision(moved[None])[0]:
-            return True, 0.0
-        step = float(np.hypot(*(moved[:2] - self.pose[:2])))
-        self.pose = moved
-        return False, step
-
-
-def truth_held(belief, pose) -> bool:
-    """Whether some mode lies within the correctness bounds of the true pose (evaluation only)."""
-    d = np.hypot(*(belief.means[:, :2] - pose[:2]).T)
-    h = np.abs(angle_diff(belief.means[:, 2], pose[2]))
-    return bool(np.any((d <= CORRECT_M) & (h <= CORRECT_RAD)))
-
-
-def initialize(world, cfg, tracker, robot, log=None, t0: float = 0.0):
-    """Global initialization (paper V-B): a dense prior, then the still robot's scans, each
-    applied once, until the mode count is stable. Then, where that view leaves too many modes,
-    too few landmarks, or a heading that is poorly pinned down (landmarks on one wall leave the
-    heading and the sideways position trading off), turn in place, which is safe for every
-    hypothesis, updating with every scan. ``t0`` is the simulated time it starts at. Returns
-    (belief, simulated time at the end, info)."""
-    dt = robot.motion.dt
-    belief = dense_prior(world, cfg.init)
-    n_prior = len(belief)
-    scans = []
-
-    def still_scans():
-        while True:
-            det = robot.scan()
-            scans.append(det)
-            yield det
-
-    belief, n_updates, history = stationary_settle(belief, tracker, still_scans(), cfg.init)
-    t = t0 + dt * len(scans)
-    seen = sum(len(d) for d in scans)
-    if log is not None:
-        log.step(t, robot.pose, np.zeros(2), False, scans[-1] if scans else Detections.empty(), belief)
-    turn = 0
-    ic = cfg.init
-
-    def unsure(b):
-        return (len(b) > ic.max_modes_to_plan or seen < ic.min_landmarks
-                or float(np.sqrt(b.covs[:, 2, 2].max())) > ic.max_heading_std
-                or float(np.sqrt(b.covs[:, [0, 1], [0, 1]].max())) > ic.max_position_std)
-
-    u = np.array([0.0, 0.5 * world.motion.max_turn_rate])  # turning in place cannot collide
-    while unsure(belief) and turn < ic.max_turn_steps:
-        robot.move(u)
-        det = robot.scan()
-        seen += len(det)
-        belief, _ = tracker.step(belief, u, det, temper=ic.likelihood_temper)
-        t += dt
-        turn += 1
-        if log is not None:
-            log.step(t, robot.pose, u, False, det, belief)
-    return belief, t, {"prior_modes": n_prior, "updates": n_updates, "history": history, "turn_steps": turn}
+    def summary(self, world, opt, seed, decisions, wall_s) -> dict:
+        agent, env = self.agent, self.env
+        truth, localized = env.pose, agent.localized
+        best = agent.estimate
+        err, herr = pose_errors((best.x, best.y, best.theta), truth) if best is not None else (None, None)
+        correct = bool(localized and is_correct((best.x, best.y, best.theta), truth))
+        if localized:
+            self.log.event(env.t, "result", mode=best.mode_id, correct=correct, error_m=err, heading_error_rad=herr)
+        k = env.kidnapped_at
+        after = [a for a, _ in self.alarms if k is not None and a >= k]
+        s = {
+            "world": world.name, "planner": opt.planner, "seed": int(seed),
+            "true_start": [round(float(v), 6) for v in env.start],
+            "initial_modes": int(self.initial_modes or 0),
+            "localized": bool(localized), "correct": correct,
+            "final_error_m": None if err is None else round(err, 6),
+            "final_heading_error_rad": None if herr is None else round(herr, 6),
+            "time_to_localize_s": round(self.t_localized, 6) if localized else None,
+            "path_length_m": round(self.path_length, 6),
+            "replans": len(decisions), "collisions": int(self.collisions),
+            "planning_wall_s": round(sum(d.wall_s for d in decisions), 6),
+            "wall_s": round(wall_s, 6), "sim_time_s": round(env.t, 6),
+            "p_miss": opt.p_miss, "false_positive_rate": opt.false_positive_rate, "noise_scale": opt.noise_scale,
+            "kidnap_at": opt.kidnap_at,
+            "kidnap_to": None if env.kidnap_to is None else [round(float(v), 6) for v in env.kidnap_to],
+            "kidnap_detected": bool(after),
+            "kidnap_detect_delay_s": round(after[0] - k, 6) if after else None,
+            "detector_alarms": len(self.alarms),
+            # alarms before any kidnapping while a mode still held the truth (alarms that found the
+            # true mode lost are recoveries, counted in detector_alarms only)
+            "false_alarms": sum(1 for a, held in self.alarms if held and (k is None or a < k)),
+            "reinits": self.reinits,
+        }
+        if opt.oracle:
+            # the bound: initialization, then the shortest travel to a pose that tells the truth apart
+            s["oracle_time_s"] = self.oracle_s
+            s["oracle_ratio"] = (round(self.t_localized / self.oracle_s, 6) if localized and self.oracle_s else None)
+        return s

@@ -122,7 +122,7 @@ def summary_figure(arrays, events, summary, out: Path):
 def modes_figure(arrays, out: Path):
     off = arrays["mode_offsets"]
     t = arrays["t"]
-    n = np.diff(off)
+    n = arrays["mode_count"] if "mode_count" in arrays else np.diff(off)
     lw = arrays["log_weights"]
     wmax = np.array([np.exp(lw[off[k]:off[k + 1]].max()) if off[k + 1] > off[k] else np.nan for k in range(len(t))])
     fig, ax1 = plt.subplots(figsize=(7, 3.2))
@@ -163,7 +163,9 @@ def episode_animation(arrays, events, out: Path, max_frames: int = 120, fps: int
             a = tp[k, 2] + z[1]
             ax.plot([tp[k, 0], tp[k, 0] + z[0] * np.cos(a)], [tp[k, 1], tp[k, 1] + z[0] * np.sin(a)],
                     color="gold", lw=0.8)
-        ax.set_title(f"t = {t[k]:.1f} s, {len(means)} modes, largest weight {w.max():.2f}", fontsize=9)
+        n = int(arrays["mode_count"][k]) if "mode_count" in arrays else len(means)
+        ax.set_title(f"t = {t[k]:.1f} s, {n} modes" + (f", largest weight {w.max():.2f}" if len(w) else ""),
+                     fontsize=9)
 
     anim = FuncAnimation(fig, draw, frames=frames, interval=1000 // fps)
     anim.save(out, writer=PillowWriter(fps=fps))

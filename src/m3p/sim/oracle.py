@@ -14,11 +14,13 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry import angle_diff, se2_between, se2_compose
-from .graph import id_incidence
+from ..planning.graph import id_incidence
 
 
-def oracle_travel_time(world, sensor, motion_cfg, graph, gridplanner, belief, truth) -> float | None:
-    """Seconds, or None if no node separates every hypothesis (or none is reachable)."""
+def oracle_travel_time(ctx, belief, truth) -> float | None:
+    """Seconds, or None if no node separates every hypothesis (or none is reachable). ``ctx``:
+    the agent's PlanningContext (its graph and grid paths)."""
+    world, sensor, motion_cfg, graph, gridplanner = ctx.world, ctx.sensor, ctx.world.motion, ctx.graph, ctx.paths
     truth = np.asarray(truth, dtype=float)
     e = np.hypot(*(belief.means[:, :2] - truth[:2]).T) + 0.3 * np.abs(angle_diff(belief.means[:, 2], truth[2]))
     t = int(np.argmin(e))
@@ -44,20 +46,3 @@ def oracle_travel_time(world, sensor, motion_cfg, graph, gridplanner, belief, tr
     tt = np.maximum(d / motion_cfg.max_speed, turn / motion_cfg.max_turn_rate)
     tt = tt[np.isfinite(tt)]
     return float(tt.min()) if len(tt) else None
-
-
-_TOOLS = {}
-
-
-def oracle_tools(world, sensor, cfg):
-    """(graph, grid planner) for the oracle, built once per world and process."""
-    from .graph import build_graph
-    from .paths import FreeGrid, GridPlanner
-
-    key = (world.content_hash(), cfg.graph, cfg.planner.grid_resolution, cfg.planner.clearance_margin)
-    if key not in _TOOLS:
-        graph = build_graph(world, sensor, cfg.graph, margin=cfg.planner.clearance_margin)
-        grid = GridPlanner(FreeGrid(world, cfg.planner.grid_resolution, cfg.planner.clearance_margin))
-        _TOOLS.clear()
-        _TOOLS[key] = (graph, grid)
-    return _TOOLS[key]

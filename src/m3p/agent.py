@@ -1,0 +1,348 @@
+"""The localization agent: what runs on the robot.
+
+One object holds the belief, the tracker, the global initialization, the kidnap detector, the
+planner and its current policy. Each control cycle the robot reports what it saw and how it
+moved, and gets the velocity to hold until the next cycle::
+
+    agent = LocalizationAgent(load_world("maze"), planner="m3p", seed=0)
+    cmd = agent.step(detections)                               # first call: no odometry
+    while not agent.localized:
+        cmd = agent.step(detections, odometry=(v, omega, dt), bumped=False)
+    best = agent.estimate
+
+The agent never sees the truth and keeps no clock but the ``dt``s it is given. Its phases:
+``initializing`` (a dense prior over the free space, updated with the still robot's scans
+until the mode count settles, then turning in place while the modes are too many or too
+unsure; the agent asks for the turn through its commands), ``localizing`` (the planner drives),
+``localized`` (one mode holds ``TrackerConfig.localized_weight``; it commands a stop). The
+kidnap detector sends it back to ``initializing`` (:meth:`reset`) when no mode explains the
+scans any more.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from .belief import MultiHypothesisTracker
+from .belief.consistency import KidnapDetector
+from .belief.initial import dense_prior
+from .config import Config
+from .models import Detections, LandmarkSensor, UnicycleModel
+from .planning.base import PlanningContext
+from .planning.policy import BumpRecovery
+from .planning.registry import make_planner
+from .rng import make_streams
+
+INITIALIZING, LOCALIZING, LOCALIZED = "initializing", "localizing", "localized"
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One detected marker: ``id`` (its appearance class), ``range`` (m) and ``bearing`` (rad,
+    counter-clockwise from the robot's heading, REP-103)."""
+
+    id: int
+    range: float
+    bearing: float
+
+
+class Command(NamedTuple):
+    """The velocity to hold until the next cycle: forward speed ``v`` (m/s), turn rate
+    ``omega`` (rad/s), within the motion limits."""
+
+    v: float
+    omega: float
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One mode: pose (m, m, rad), covariance ``cov`` (3, 3), weight, and the mode's id."""
+
+    x: float
+    y: float
+    theta: float
+    cov: np.ndarray
+    weight: float
+    mode_id: int = -1
+
+
+def make_context(world, config: Config, use_cache: bool = True) -> PlanningContext:
+    """The models, the tracker and the planners' static products for ``world``: build once,
+    hand to every agent of that world (``LocalizationAgent(..., context=)``)."""
+    motion, sensor = UnicycleModel(world.motion), LandmarkSensor(world)
+    tracker = MultiHypothesisTracker(motion, sensor, config.tracker)
+    return PlanningContext(world, sensor, motion, tracker, config, use_cache)
+
+
+@dataclass
+class _InitState:
+    """Progress of the initialization phase."""
+
+    prior_modes: int
+    history: list
+    updates: int = 0
+    stable: int = 0
+    seen: int = 0
+    turn: int = 0
+    settled: bool = False
+
+
+class LocalizationAgent:
+    """Global localization of one robot in ``world`` with ``planner`` (a name of
+    :data:`m3p.planning.registry.PLANNERS` or a :class:`~m3p.planning.base.Planner`).
+
+    ``seed`` fixes the planner's random choices. ``config`` (:class:`m3p.config.Config`) holds
+    every parameter; ``path_planner`` is M3P's candidate path search ('grid' or 'rrtstar').
+    ``while_localized`` names a planner that keeps driving once localized (the simulator's
+    errands use 'random'); by default a localized agent commands a stop. ``context`` (a
+    :class:`~m3p.planning.base.PlanningContext` of the same world) reuses another agent's
+    models, grid and graph: many episodes in one world pay for them once.
+    """
+
+    def __init__(self, world, planner="m3p", seed: int = 0, config: Config | None = None, *,
+                 path_planner: str = "grid", while_localized: str | None = None, use_cache: bool = True,
+                 context: PlanningContext | None = None):
+        if context is None:
+            context = make_context(world, config or Config(), use_cache)
+        elif context.world is not world or (config is not None and config != context.config):
+            raise ValueError("context: built for another world or config")
+        self.context = context  # the static products (models, grid, graph): share it between agents of one world
+        self.world, self.config = world, context.config
+        self.motion, self.sensor, self.tracker = context.motion, context.sensor, context.tracker
+        self.planner = make_planner(planner, self.context, path_planner) if isinstance(planner, str) else planner
+        self._errands = make_planner(while_localized, self.context) if while_localized else None
+        streams = make_streams(seed)
+        self._rng, self._errand_rng = streams.planner, streams.patrol
+        self._map_ids = np.unique(self.sensor.lm_ids)
+        self.events: list[dict] = []  # init, replan, fallback, prune, merge, bump, kidnap_suspected, localized
+        self.decisions: list = []  # every Decision of ``planner`` (not of the errands)
+        self.t = 0.0  # s, the sum of the dts given
+        self.reset(_log=False)
+
+    # ------------------------------------------------------------------ state
+    def reset(self, _log: bool = True):
+        """Start global localization again: the next :meth:`step` builds a new prior."""
+        self.phase = INITIALIZING
+        self.belief = None
+        self.policy = None
+        self._ids_at_plan = None
+        self._collision_plan = False  # the current plan was made because a collision was expected
+        self._init = None
+        self._last_cmd = np.zeros(2)
+        self.detector = KidnapDetector(self.config.detector)
+        if _log:
+            self._event("reset")
+
+    @property
+    def localized(self) -> bool:
+        return self.phase == LOCALIZED
+
+    @property
+    def estimate(self) -> Estimate | None:
+        """The heaviest mode, or None before the first step."""
+        if self.belief is None or len(self.belief) == 0:
+            return None
+        return self._estimate(self.belief.best())
+
+    @property
+    def modes(self) -> list[Estimate]:
+        """Every mode, heaviest first (empty before the first step)."""
+        if self.belief is None:
+            return []
+        return [self._estimate(k) for k in np.argsort(-self.belief.log_weights, kind="stable")]
+
+    def _estimate(self, k) -> Estimate:
+        b = self.belief
+        m = b.means[k]
+        return Estimate(float(m[0]), float(m[1]), float(m[2]), b.covs[k].copy(), float(np.exp(b.log_weights[k])),
+                        int(b.ids[k]))
+
+    def _event(self, type_, **data):
+        self.events.append({"t": round(self.t, 6), "type": type_, **data})
+
+    # ------------------------------------------------------------------ the cycle
+    def step(self, detections, odometry=None, bumped: bool = False) -> Command:
+        """One control cycle. ``detections``: what the robot saw during the last cycle, a
+        sequence of :class:`Detection` or ``(id, range, bearing)`` (or a
+        :class:`m3p.models.Detections`); ids the map does not hold are ignored. ``odometry``:
+        ``(v, omega, dt)``, the motion made since the previous call (m/s, rad/s, s, with dt in
+        (0, 1]); None means the robot stood still for one cycle of the motion model's dt (the
+        first call). ``bumped``: the bumper fired in that cycle. Returns the :class:`Command`
+        to hold until the next call. Bad arguments raise ValueError and change nothing."""
+        cmd = self.observe(detections, odometry, bumped)
+        return cmd if cmd is not None else self.decide()
+
+    def observe(self, detections, odometry=None, bumped: bool = False, commanded=None) -> Command | None:
+        """The first half of :meth:`step`: update the belief with one cycle's report, choose no
+        motion. While initializing (or just reset by the kidnap detector) returns the command
+        the initialization needs (stand still, turn in place); else None, and the motion is
+        the caller's (:meth:`decide`, a learned policy, or the driver of a recorded run).
+        ``commanded`` (v, omega) is what the robot held in that cycle, for a bump's evidence
+        (default: the agent's last command)."""
+        det = self._detections(detections)
+        u, dt = self._odometry(odometry)
+        if not isinstance(bumped, (bool, np.bool_)):
+            raise ValueError(f"bumped must be True or False, got {bumped!r}")
+        if commanded is not None:
+            self._last_cmd = self._command(commanded)
+        self.t += dt
+        if self.phase == INITIALIZING:
+            return self._initialize(det, u, dt)
+        if not self._track(det, u, dt, bool(bumped)):
+            return Command(0.0, 0.0)  # the detector fired: initialization starts at the next scan
+        return None
+
+    def _command(self, commanded) -> np.ndarray:
+        try:
+            u = np.array([float(commanded[0]), float(commanded[1])])
+        except (TypeError, ValueError, IndexError):
+            raise ValueError(f"commanded must be (v, omega), got {commanded!r}") from None
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"commanded must be finite, got {commanded!r}")
+        return self.motion.clip_controls(u)
+
+    def _detections(self, detections) -> Detections:
+        if isinstance(detections, Detections):
+            ids, z = np.asarray(detections.ids, dtype=np.int64), np.asarray(detections.z, dtype=float)
+        else:
+            try:
+                rows = [(d.id, d.range, d.bearing) if isinstance(d, Detection) else tuple(d) for d in detections]
+            except TypeError:
+                raise ValueError(f"detections must be a sequence of Detection(id, range, bearing), got "
+                                 f"{detections!r}") from None
+            if any(len(r) != 3 for r in rows):
+                raise ValueError("detections: each must be (id, range, bearing)")
+            try:
+                ids = np.array([int(r[0]) for r in rows], dtype=np.int64)
+                z = np.array([[float(r[1]), float(r[2])] for r in rows], dtype=float).reshape(-1, 2)
+            except (TypeError, ValueError, OverflowError):
+                raise ValueError("detections: id must be an integer, range and bearing numbers") from None
+        if not np.all(np.isfinite(z)):
+            raise ValueError("detections: range and bearing must be finite")
+        if np.any(z[:, 0] < 0):
+            raise ValueError(f"detections: range must be >= 0, got {float(z[:, 0].min())}")
+        keep = np.isin(ids, self._map_ids)
+        return Detections(ids[keep], z[keep])
+
+    def _odometry(self, odometry):
+        if odometry is None:
+            return np.zeros(2), self.motion.dt
+        try:
+            v, w, dt = (float(x) for x in odometry)
+        except (TypeError, ValueError):
+            raise ValueError(f"odometry must be (v, omega, dt), got {odometry!r}") from None
+        if not all(math.isfinite(x) for x in (v, w, dt)):
+            raise ValueError(f"odometry must be finite, got {(v, w, dt)!r}")
+        if not 0.0 < dt <= 1.0:
+            raise ValueError(f"odometry dt must be in (0, 1] s, got {dt!r}")
+        return np.array([v, w]), dt
+
+    def _advance(self, u, dt, det, temper=None):
+        """Predict over dt (in sub-steps no longer than the motion model's dt), then update."""
+        n = max(1, math.ceil(dt / self.motion.dt - 1e-9))
+        h = dt / n
+        b = self.belief
+        for _ in range(n - 1):
+            b = self.tracker.predict_belief(b, u, dt=h)
+        return self.tracker.step(b, u, det, temper=temper, dt=h)
+
+    # ------------------------------------------------------------------ phases
+    def _initialize(self, det, u, dt) -> Command | None:
+        """One scan of the initialization (paper V-B): the still robot's scans, each applied
+        once, until the mode count is stable; then turning in place (safe for every
+        hypothesis) while the modes are too many, too few landmarks were seen, or a heading
+        is poorly pinned down. Returns the command, or None once it is done."""
+        ic = self.config.init
+        if self.belief is None:
+            self.belief = dense_prior(self.world, ic)
+            self._init = _InitState(prior_modes=len(self.belief), history=[len(self.belief)])
+        s = self._init
+        self.belief, _ = self._advance(u, dt, det, temper=ic.likelihood_temper)
+        s.seen += len(det)
+        if s.settled:
+            s.turn += 1
+        else:
+            s.updates += 1
+            s.stable = s.stable + 1 if len(self.belief) == s.history[-1] else 0
+            s.history.append(len(self.belief))
+            s.settled = s.stable >= ic.stable_updates or s.updates >= ic.max_updates
+            if not s.settled:
+                return Command(0.0, 0.0)
+        if self._unsure() and s.turn < ic.max_turn_steps:
+            return Command(0.0, 0.5 * self.world.motion.max_turn_rate)
+        b = self.belief
+        self._event("init", modes=len(b), means=b.means, weights=b.weights, ids=b.ids, prior_modes=s.prior_modes,
+                    updates=s.updates, history=s.history, turn_steps=s.turn)
+        self._set_phase()
+        return None
+
+    def _unsure(self) -> bool:
+        ic, b = self.config.init, self.belief
+        return (len(b) > ic.max_modes_to_plan or self._init.seen < ic.min_landmarks
+                or float(np.sqrt(b.covs[:, 2, 2].max())) > ic.max_heading_std
+                or float(np.sqrt(b.covs[:, [0, 1], [0, 1]].max())) > ic.max_position_std)
+
+    def _set_phase(self):
+        was = self.phase
+        self.phase = LOCALIZED if self.belief.is_localized(self.config.tracker.localized_weight) else LOCALIZING
+        if self.phase != was and was != INITIALIZING:
+            self.policy = None  # the planner changes (localization <-> errands): start afresh
+        if self.phase == LOCALIZED and was != LOCALIZED:
+            k = self.belief.best()
+            self._event("localized", mode=int(self.belief.ids[k]), pose=self.belief.means[k],
+                        weight=float(self.belief.weights[k]))
+
+    def _track(self, det, u, dt, bumped) -> bool:
+        """Bump, predict and update; prune and merge; watch for a kidnapping. False when the
+        detector fired (the agent was reset)."""
+        if bumped:  # the bumper stopped the last command: evidence for the modes that expected it
+            self.belief = self.tracker.bump(self.belief, self._last_cmd, self.world, dt=dt)
+            self.policy = BumpRecovery(self._last_cmd, self.world.motion)  # back off, then replan
+            self._event("bump", command=self._last_cmd.copy())
+        self.belief, info = self._advance(u, dt, det)
+        if info.pruned:
+            self._event("prune", ids=info.pruned, modes=len(self.belief))
+        if info.merged:
+            self._event("merge", merged=info.merged, modes=len(self.belief))
+        if info.inconsistent:
+            self._event("inconsistent", detections=len(det))
+        if self.detector.update(info):  # no mode explains the scans: global localization again
+            self._event("kidnap_suspected", modes=len(self.belief), means=self.belief.means,
+                        threshold=self.config.detector.threshold)
+            self.reset()
+            return False
+        self._set_phase()
+        return True
+
+    def decide(self) -> Command:
+        """The second half of :meth:`step`: the planner's command for the current belief
+        (replanning where Alg. 1's break conditions say so). Localized: a stop, or the
+        ``while_localized`` planner's command."""
+        if self.phase == INITIALIZING:
+            raise RuntimeError("decide() while initializing: the initialization's command comes from observe()")
+        if self.phase == LOCALIZED and self._errands is None:
+            return Command(0.0, 0.0)
+        planner, rng = (self._errands, self._errand_rng) if self.phase == LOCALIZED else (self.planner, self._rng)
+        b = self.belief
+        reason = planner.needs_replan(self.policy, b, self._ids_at_plan, check_collision=not self._collision_plan)
+        if reason:
+            d = planner.plan(b, rng=rng)
+            if planner is self.planner:
+                self.decisions.append(d)
+            self.policy, self._ids_at_plan = d.policy, b.ids.copy()
+            self._collision_plan = reason == "expected collision"
+            self._event("replan", reason=reason, modes=len(b), chosen=d.chosen, fallback=d.fallback,
+                        wall_s=d.wall_s, candidates=[c.to_dict() for c in d.candidates], means=b.means,
+                        weights=b.weights, covs=b.covs, ids=b.ids,
+                        planner=planner.name if planner is self.planner else "errands")
+            if d.fallback:
+                self._event("fallback", reason=d.fallback)
+            if d.truncated:
+                self._event("rollouts_truncated", step=d.truncated, wall_s=d.wall_s)
+        u = self.motion.clip_controls(self.policy.control(b))
+        self._last_cmd = u
+        return Command(float(u[0]), float(u[1]))

@@ -1,0 +1,14 @@
+"""Gymnasium environments (``pip install 'm3p[gym]'``). Importing this module registers
+``m3p/ActiveLocalization-v0``::
+
+    import gymnasium, m3p.envs
+    env = gymnasium.make("m3p/ActiveLocalization-v0", world="maze", max_time=300)
+"""
+
+from gymnasium.envs.registration import register
+
+from .active_localization import ActiveLocalizationEnv, M3PPolicy
+
+register(id="m3p/ActiveLocalization-v0", entry_point="m3p.envs.active_localization:ActiveLocalizationEnv")
+
+__all__ = ["ActiveLocalizationEnv", "M3PPolicy"]
