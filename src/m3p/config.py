@@ -117,6 +117,13 @@ class TrackerConfig(_Validated):
     # and at full strength they drive mirror-image hypotheses apart at random until the true
     # one is pruned. Measured on maze seeds 1-30: 1.0 -> 23/30 correct, 0.3 -> 27/30.
     likelihood_temper: float = 0.3
+    # how a missed prediction is charged: "every_scan" (log(1 - pd) at each scan, the paper's
+    # reading) or "new_information" (only what a miss adds to the largest pd already charged
+    # for that landmark by that mode since it came into view: m3p.belief.misses)
+    miss_charge: str = "every_scan"
+    # "new_information": a miss predicted within this squared Mahalanobis distance (under the
+    # predicted S) of the observation its account was charged at is the same view again
+    miss_new_view: float = 1.0
     iekf_iterations: int = 3  # relinearisations of the measurement update (1 = plain EKF)
     merge_mahalanobis: float = 1.0  # merge two modes whose squared distance is below this
     localized_weight: float = 0.99  # localized: one mode with weight >= this (paper)
@@ -138,6 +145,7 @@ class TrackerConfig(_Validated):
         "edge_bearing": dict(lo=0),
         "edge_occlusion": dict(lo=0),
         "likelihood_temper": dict(lo=0, lo_open=True, hi=1),
+        "miss_new_view": dict(lo=0),
         "merge_mahalanobis": dict(lo=0),
         "localized_weight": dict(lo=0.5, hi=1, hi_open=True),
         "iekf_iterations": dict(lo=1, hi=20, integer=True),
@@ -149,6 +157,8 @@ class TrackerConfig(_Validated):
     def _extra_checks(self):
         if self.weight_model not in ("detection", "paper"):
             raise ConfigError(f"tracker.weight_model must be 'detection' or 'paper', got {self.weight_model!r}")
+        if self.miss_charge not in ("every_scan", "new_information"):
+            raise ConfigError(f"tracker.miss_charge must be 'every_scan' or 'new_information', got {self.miss_charge!r}")
 
 
 @dataclass(frozen=True)

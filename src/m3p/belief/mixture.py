@@ -9,6 +9,7 @@ from scipy.spatial import cKDTree
 from scipy.special import logsumexp
 
 from ..geometry import TWO_PI, pose_residual, wrap_angle
+from .misses import MissLedger
 
 
 @dataclass
@@ -21,6 +22,7 @@ class GaussianMixtureBelief:
     log_weights: np.ndarray
     beta: np.ndarray
     ids: np.ndarray = field(default=None)
+    misses: MissLedger | None = None  # negative information charged so far, keyed by mode id
 
     def __post_init__(self):
         self.means = np.asarray(self.means, dtype=float).reshape(-1, 3).copy()
@@ -58,7 +60,8 @@ class GaussianMixtureBelief:
 
     def subset(self, keep):
         keep = np.asarray(keep)
-        return GaussianMixtureBelief(self.means[keep], self.covs[keep], self.log_weights[keep], self.beta[keep], self.ids[keep])
+        return GaussianMixtureBelief(self.means[keep], self.covs[keep], self.log_weights[keep], self.beta[keep],
+                                     self.ids[keep], self.misses)
 
     def copy(self):
         return self.subset(np.arange(len(self)))

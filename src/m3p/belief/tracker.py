@@ -18,6 +18,7 @@ from scipy.stats import chi2
 from ..config import TrackerConfig
 from ..geometry import wrap_angle
 from ..models.sensor import Detections, innovation
+from .misses import MissLedger, id_to_position_map
 from .mixture import GaussianMixtureBelief, merge_modes
 
 LOG_2PI = np.log(2.0 * np.pi)
@@ -45,6 +46,7 @@ class MultiHypothesisTracker:
         sc = sensor.cfg
         self.log_clutter = np.log(cfg.clutter_rate / (sc.max_range * 2.0 * sc.half_fov))
         self.map_ids = np.unique(sensor.lm_ids)
+        self.n_landmarks = max(1, len(sensor.lm_ids))
 
     # --------------------------------------------------------------- single belief
     def step(self, belief: GaussianMixtureBelief, u, det: Detections, merge: bool = True,
@@ -55,9 +57,13 @@ class MultiHypothesisTracker:
         M = len(belief)
         ids = det.ids[None, :]
         z = det.z[None, :, :]
+        misses = None
+        if self.cfg.miss_charge == "new_information":  # accounts by mode id -> by position
+            misses = (belief.misses or MissLedger.empty()).remap(id_to_position_map(belief.ids), self.n_landmarks)
         means, covs, lw, beta, alive, aux = self.step_batch(
             belief.means[None], belief.covs[None], belief.log_weights[None], belief.beta[None],
-            np.ones((1, M), dtype=bool), np.asarray(u, dtype=float)[None], ids, z, temper=temper, dt=dt)
+            np.ones((1, M), dtype=bool), np.asarray(u, dtype=float)[None], ids, z, temper=temper, dt=dt,
+            misses=misses)
         keep = alive[0]
         info = StepInfo(pruned=[int(i) for i in belief.ids[~keep]], n_matched=aux["n_match"][0],
                         n_predicted=aux["n_pred"][0], inconsistent=bool(aux["inconsistent"][0]),
@@ -65,7 +71,20 @@ class MultiHypothesisTracker:
         mu, P, l, bt, mid = means[0, keep], covs[0, keep], lw[0, keep], beta[0, keep], belief.ids[keep]
         if merge:
             mu, P, l, bt, mid, info.merged = merge_modes(mu, P, l, bt, self.cfg.merge_mahalanobis, mid)
-        return GaussianMixtureBelief(mu, P, l, bt, mid), info
+        if misses is not None:  # back to mode ids, the accounts of pruned and merged-away modes closed
+            survivor = np.full(len(belief.ids), -1, dtype=np.int64)
+            survivor[np.isin(belief.ids, mid)] = belief.ids[np.isin(belief.ids, mid)]
+            misses = aux["misses"].remap(survivor, self.n_landmarks)
+        return GaussianMixtureBelief(mu, P, l, bt, mid, misses), info
+
+    def batch_misses(self, belief: GaussianMixtureBelief, copies: int) -> MissLedger | None:
+        """The belief's negative-information accounts for ``copies`` copies of it in a batch
+        (flat modes b * M + m, as the planner's rollouts hold them); None when every scan's
+        miss is charged in full (``miss_charge == "every_scan"``)."""
+        if self.cfg.miss_charge != "new_information":
+            return None
+        own = (belief.misses or MissLedger.empty()).remap(id_to_position_map(belief.ids), self.n_landmarks)
+        return own.tile(copies, len(belief), self.n_landmarks)
 
     def update_only(self, belief: GaussianMixtureBelief, det: Detections, merge: bool = True,
                     temper: float | None = None):
@@ -87,13 +106,13 @@ class MultiHypothesisTracker:
         margin = np.maximum(cfg.bump_margin, 2.0 * pos_std)
         predicts = world.clearance(moved) < world.robot_radius + margin
         lw = belief.log_weights + np.where(predicts, 0.0, np.log(cfg.bump_free_likelihood))
-        return GaussianMixtureBelief(belief.means, belief.covs, lw, belief.beta, belief.ids)
+        return GaussianMixtureBelief(belief.means, belief.covs, lw, belief.beta, belief.ids, belief.misses)
 
     # --------------------------------------------------------------- batched core
     def predict_belief(self, belief: GaussianMixtureBelief, u, dt: float | None = None) -> GaussianMixtureBelief:
         """EKF predict of every mode with control u (2,) held for ``dt`` s; no update."""
         means, covs = self.predict(belief.means, belief.covs, np.asarray(u, dtype=float), dt=dt)
-        return GaussianMixtureBelief(means, covs, belief.log_weights, belief.beta, belief.ids)
+        return GaussianMixtureBelief(means, covs, belief.log_weights, belief.beta, belief.ids, belief.misses)
 
     def predict(self, means, covs, u, dt: float | None = None):
         """EKF predict. u broadcasts against means[..., :2]; dt defaults to the model's."""
@@ -108,11 +127,14 @@ class MultiHypothesisTracker:
         return means, covs
 
     def step_batch(self, means, covs, log_w, beta, alive, u, det_ids, det_z, temper: float | None = None,
-                   dt: float | None = None):
+                   dt: float | None = None, misses: MissLedger | None = None):
         """One predict + update + prune over B independent mixtures.
 
         u (B, 2); det_ids (B, D) with -1 padding; det_z (B, D, 2). Returns
-        (means, covs, log_w, beta, alive, aux) with aux per-mode counts (B, M)."""
+        (means, covs, log_w, beta, alive, aux) with aux per-mode counts (B, M). With
+        ``cfg.miss_charge == "new_information"``, ``misses`` holds the accounts of negative
+        information already charged (keys over the flat modes b * M + m) and aux["misses"]
+        the updated ones (:mod:`m3p.belief.misses`)."""
         cfg = self.cfg
         B, M = log_w.shape
         dt = self.motion.dt if dt is None else dt
@@ -121,6 +143,7 @@ class MultiHypothesisTracker:
         log_w = log_w.copy()
 
         # ---- predicted visible landmarks of every live mode (soft edge: widened region)
+        aux_misses = None
         flat = np.flatnonzero(alive.ravel())
         fm = means.reshape(B * M, 3)
         fP = covs.reshape(B * M, 3, 3)
@@ -169,7 +192,10 @@ class MultiHypothesisTracker:
             logdetS = np.log(detS)
             matched = np.zeros(len(pf), dtype=bool)
             matched[k_idx] = True
-            ll_pair = np.where(matched, 0.0, np.log1p(-np.minimum(pd, 1 - 1e-12)))
+            log_miss = np.log1p(-np.minimum(pd, 1 - 1e-12))
+            if cfg.miss_charge == "new_information":
+                log_miss, aux_misses = self._charge_new_information(misses, pf, pl, pd, zhat, S, matched, log_miss)
+            ll_pair = np.where(matched, 0.0, log_miss)
             lN = -0.5 * d2[k_idx, d_idx] - LOG_2PI - 0.5 * logdetS[k_idx]
             # a matched detection is explained by the landmark or, if likelier, by clutter
             ll_pair[k_idx] = np.maximum(np.log(np.maximum(pd[k_idx], 1e-300)) + lN,
@@ -222,8 +248,24 @@ class MultiHypothesisTracker:
         log_w = np.where(alive, log_w, -np.inf)
         log_w = log_w - logsumexp(log_w, axis=1, keepdims=True)
         aux = {"n_pred": n_pred, "n_match": n_match, "inconsistent": inconsistent, "max_loglik": max_ll,
-               "unexplained": unexplained}
+               "unexplained": unexplained, "misses": aux_misses}
         return means, covs, log_w, beta, alive, aux
+
+    def _charge_new_information(self, misses, pf, pl, pd, zhat, S, matched, log_miss):
+        """Per predicted pair: what its miss adds to the mode's account for that landmark
+        (:mod:`m3p.belief.misses`), and the accounts after this scan. Returns (log-likelihood
+        of a miss (P,), MissLedger)."""
+        keys = pf.astype(np.int64) * self.n_landmarks + pl
+        found, charged, z_at = (misses or MissLedger.empty()).lookup(keys)
+        d = innovation(zhat, z_at)
+        sa, sb, sc = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
+        d2 = (sc * d[:, 0] ** 2 - 2 * sb * d[:, 0] * d[:, 1] + sa * d[:, 1] ** 2) / (sa * sc - sb * sb)
+        same_view = found & (d2 <= self.cfg.miss_new_view)
+        charged = np.where(same_view, charged, 0.0)  # a new view: its miss is new evidence
+        log_new = np.minimum(0.0, log_miss - np.log1p(-np.minimum(charged, 1 - 1e-12)))
+        stay = ~matched  # a detection closes the account; so does leaving the view (no pair)
+        z_keep = np.where(same_view[:, None], z_at, zhat)
+        return log_new, MissLedger.of_pairs(keys[stay], np.maximum(charged, pd)[stay], z_keep[stay])
 
     def _survivors(self, log_w, alive):
         """Prune w <= delta_w (paper). While the uniform weight 1/M is itself below delta_w

@@ -121,7 +121,7 @@ def replan_reason(ctx: PlanningContext, policy, belief, ids_at_plan, on_mode_cha
     if on_mode_change and (len(belief) != len(ids_at_plan) or not np.array_equal(np.sort(belief.ids),
                                                                                   np.sort(ids_at_plan))):
         return "modes changed"
-    if isinstance(policy, PathPolicy) and policy.steps >= policy.horizon_steps:
+    if policy.expired:
         return "horizon"
     if not check_collision:
         return ""  # replanned for this once already: the new plan priced collisions in

@@ -65,6 +65,8 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     steps_used = np.zeros(B)
     rp = paths.take(cand_of)
     r = world.robot_radius
+    L = tracker.n_landmarks
+    misses = tracker.batch_misses(belief, B)  # negative information charged, over flat modes b * M + m
     t = 0
     for t in range(1, horizon_steps + 1):
         a = np.flatnonzero(active)
@@ -76,7 +78,16 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
         hit = world.clearance(truth[a]) < r
         collided_at[a[hit]] = t
         ids, z = sensor.observe_batch(truth[a])
-        m, P, lw, bt, al, _ = tracker.step_batch(means[a], covs[a], log_w[a], beta[a], alive[a], u, ids, z)
+        flat_a = (a[:, None] * M + np.arange(M)).ravel()  # the active mixtures' flat modes
+        sub = None
+        if misses is not None:
+            to_sub = np.full(B * M, -1, dtype=np.int64)
+            to_sub[flat_a] = np.arange(len(flat_a))
+            sub = misses.remap(to_sub, L)
+        m, P, lw, bt, al, aux = tracker.step_batch(means[a], covs[a], log_w[a], beta[a], alive[a], u, ids, z,
+                                                   misses=sub)
+        if misses is not None:
+            misses = aux["misses"].remap(flat_a, L)
         means[a], covs[a], log_w[a], beta[a], alive[a] = m, P, lw, bt, al
         steps_used[a] = t
         finished = done | hit | ~al[np.arange(len(a)), own[a]] | (al.sum(axis=1) <= 1)

@@ -140,8 +140,13 @@ class PathPolicy:
             return np.zeros(2)
         u, self.progress, done = self.controller.control(est[None], self.paths, self.progress)
         self.steps += 1
-        self.finished = bool(done[0]) or self.steps >= self.horizon_steps
+        self.finished = bool(done[0])
         return u[0]
+
+    @property
+    def expired(self) -> bool:
+        """The receding horizon has passed (Alg. 1 replans then: reason "horizon")."""
+        return self.steps >= self.horizon_steps
 
     def preview(self, belief, motion, steps: int):
         """Noise-free controls of the next ``steps`` steps, simulated on the tracked estimate."""
@@ -165,6 +170,7 @@ class ConstantPolicy:
 
     finished_reason = "done"
     mode_id = -1
+    expired = False  # open loop for a fixed count: no horizon of its own
 
     def __init__(self, u, steps: int):
         self.u = np.asarray(u, dtype=float)
@@ -213,26 +219,27 @@ class SequencePolicy:
         self.parts = list(parts)
         self.k = 0
         self.steps = 0
-        self.horizon_steps = 10 ** 9
         self.finished = not self.parts
+        self.expired = False  # each part keeps its own horizon
 
     @property
     def mode_id(self):
         return self.parts[min(self.k, len(self.parts) - 1)].mode_id
 
     def control(self, belief):
-        while self.k < len(self.parts) and self.parts[self.k].finished:
+        while self.k < len(self.parts) and (self.parts[self.k].finished or self.parts[self.k].expired):
             self.k += 1
         if self.k >= len(self.parts):
             self.finished = True
             return np.zeros(2)
         u = self.parts[self.k].control(belief)
         self.steps += 1
-        self.finished = self.k == len(self.parts) - 1 and self.parts[self.k].finished
+        last = self.parts[self.k]
+        self.finished = self.k == len(self.parts) - 1 and (last.finished or last.expired)
         return u
 
     def preview(self, belief, motion, steps):
         k = self.k
-        while k < len(self.parts) and self.parts[k].finished:
+        while k < len(self.parts) and (self.parts[k].finished or self.parts[k].expired):
             k += 1
         return self.parts[k].preview(belief, motion, steps) if k < len(self.parts) else np.zeros((0, 2))

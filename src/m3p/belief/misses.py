@@ -1,0 +1,90 @@
+"""Negative information counted once: what has been charged for each (mode, landmark) miss.
+
+A mode that predicts a landmark it then does not see is charged ``log(1 - pd)``. Scans of a
+robot that stands still, or creeps, are not independent evidence about that miss: the mode's
+error that put the landmark in its view persists from scan to scan, and so does the robot's
+view. Charging every scan, twenty still scans of an empty wall prune a mode 2 cm from the
+truth (maze seed 22). Charging only the new information: a mode's account for a landmark holds
+the largest detection probability already charged and the predicted observation ``zhat``
+(range, bearing) it was charged at. A miss predicted at much the same observation (squared
+Mahalanobis distance under the predicted S within ``TrackerConfig.miss_new_view``) costs only
+``log(1 - pd) - log(1 - pd_charged)``, what it adds; a miss predicted at a different
+observation (the robot moved: a new view) is new evidence, charged in full, and the account
+restarts there. A detection of the landmark, or its leaving the mode's predicted view, closes
+the account.
+
+:class:`MissLedger` holds the accounts sparsely, as sorted keys ``mode * L + landmark`` (L the
+number of landmarks) and the probability charged, so a prior of a million modes costs only
+the pairs it predicts. ``mode`` is a flat mode index inside a batch step, or a mode id in a
+belief; :meth:`remap` moves the accounts between the two.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class MissLedger:
+    keys: np.ndarray  # (K,) int64, sorted: mode * L + landmark
+    pd: np.ndarray  # (K,) the detection probability already charged
+    z: np.ndarray  # (K, 2) the predicted observation (range m, bearing rad) it was charged at
+
+    @staticmethod
+    def empty() -> "MissLedger":
+        return MissLedger(np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, 2)))
+
+    def __len__(self):
+        return len(self.keys)
+
+    def lookup(self, keys):
+        """(open (K,) bool, pd charged (K,), z charged (K, 2)) for each key; pd 0 where no
+        account is open."""
+        keys = np.asarray(keys, dtype=np.int64)
+        if len(self.keys) == 0:
+            return np.zeros(len(keys), dtype=bool), np.zeros(len(keys)), np.zeros((len(keys), 2))
+        i = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        found = self.keys[i] == keys
+        return found, np.where(found, self.pd[i], 0.0), np.where(found[:, None], self.z[i], 0.0)
+
+    def remap(self, new_mode, n_landmarks: int) -> "MissLedger":
+        """Accounts under new mode numbers: ``new_mode`` (array indexed by the old mode
+        number) gives the new number, or -1 to close the mode's accounts."""
+        if len(self.keys) == 0:
+            return self
+        L = int(n_landmarks)
+        old = self.keys // L
+        new_mode = np.asarray(new_mode, dtype=np.int64)
+        inside = old < len(new_mode)
+        m = np.where(inside, new_mode[np.minimum(old, len(new_mode) - 1)], -1)
+        keep = m >= 0
+        keys = m[keep] * L + self.keys[keep] % L
+        order = np.argsort(keys, kind="stable")
+        return MissLedger(keys[order], self.pd[keep][order], self.z[keep][order])
+
+    @staticmethod
+    def of_pairs(keys, pd, z) -> "MissLedger":
+        keys = np.asarray(keys, dtype=np.int64)
+        order = np.argsort(keys, kind="stable")
+        return MissLedger(keys[order], np.asarray(pd, dtype=float)[order], np.asarray(z, dtype=float)[order])
+
+    def tile(self, copies: int, modes_per_copy: int, n_landmarks: int) -> "MissLedger":
+        """The same accounts for each of ``copies`` mixtures of ``modes_per_copy`` modes
+        (flat mode b * modes_per_copy + m), as the planner's rollouts start from one belief."""
+        if len(self.keys) == 0 or copies == 0:
+            return MissLedger.empty()
+        L = int(n_landmarks)
+        m, lm = self.keys // L, self.keys % L
+        b = np.repeat(np.arange(copies), len(self.keys))
+        keys = (b * modes_per_copy + np.tile(m, copies)) * L + np.tile(lm, copies)
+        return MissLedger.of_pairs(keys, np.tile(self.pd, copies), np.tile(self.z, (copies, 1)))
+
+
+def id_to_position_map(ids) -> np.ndarray:
+    """An array indexed by mode id giving the mode's position (-1 for ids not present)."""
+    ids = np.asarray(ids, dtype=np.int64)
+    out = np.full(int(ids.max()) + 1 if len(ids) else 0, -1, dtype=np.int64)
+    out[ids] = np.arange(len(ids))
+    return out

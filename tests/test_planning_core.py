@@ -1,0 +1,93 @@
+"""Direct tests of Alg. 1's break conditions (replan_reason) and of the candidates' scores
+(evaluate_candidates): the collision penalty, the weighting by mode weight, the time term."""
+
+import numpy as np
+import pytest
+
+from m3p.agent import make_context
+from m3p.belief import GaussianMixtureBelief
+from m3p.config import Config
+from m3p.planning.base import replan_reason
+from m3p.planning.infogain import evaluate_candidates
+from m3p.planning.policy import BumpRecovery, PathSet
+from m3p.world import world_from_dict
+
+P0 = np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2])
+A, B = np.array([1.0, 1.15, 0.0]), np.array([6.0, 1.15, 0.0])
+
+
+@pytest.fixture(scope="module")
+def ctx():
+    # a corridor: id 1 twice, the unique id 40 beside the first; a wall just ahead of B
+    w = world_from_dict({"bounds": [0, 0, 10, 4], "walls": [[6.25, 0.5, 6.25, 1.8]], "landmarks": [
+        {"id": 1, "x": 2.0, "y": 1.0}, {"id": 1, "x": 7.0, "y": 1.0}, {"id": 40, "x": 2.0, "y": 1.3}]})
+    return make_context(w, Config(), use_cache=False)
+
+
+def _belief(weights):
+    return GaussianMixtureBelief(np.array([A, B]), np.stack([P0, P0]), np.log(weights), np.zeros(2))
+
+
+def _forward(mode_pose, d):
+    return np.array([mode_pose[:2], mode_pose[:2] + [d, 0.0]])
+
+
+def test_replan_reasons(ctx):
+    b = _belief([0.5, 0.5])
+    assert replan_reason(ctx, None, b, b.ids) == "start"
+    back = BumpRecovery(np.array([0.2, 0.0]), ctx.world.motion)
+    assert replan_reason(ctx, back, b, b.ids[:1]) == ""  # a back-off runs to its end, modes or not
+    while not back.finished:
+        back.control(b)
+    assert replan_reason(ctx, back, b, b.ids) == "backed off"
+    safe = ctx.path_policy(int(b.ids[0]), _forward(A, 0.1), 0.0)
+    assert replan_reason(ctx, safe, b, b.ids) == ""
+    assert replan_reason(ctx, safe, b, b.ids[:1]) == "modes changed"
+    safe.steps = safe.horizon_steps
+    assert replan_reason(ctx, safe, b, b.ids) == "horizon"
+    # driving mode A 0.5 m on takes mode B into the wall within the look-ahead
+    risky = ctx.path_policy(int(b.ids[0]), _forward(A, 0.5), 0.0)
+    assert replan_reason(ctx, risky, b, b.ids) == "expected collision"
+    assert replan_reason(ctx, risky, b, b.ids, check_collision=False) == ""
+    x = A.copy()  # follow it noise-free on mode A's estimate to its end
+    for _ in range(200):
+        if risky.finished:
+            break
+        x = ctx.motion.f(x, risky.control(GaussianMixtureBelief.uniform(x[None], P0)))
+    assert replan_reason(ctx, risky, b, b.ids) == "policy finished"
+
+
+def _evaluate(ctx, belief, d, c_fail, time_weight):
+    paths = PathSet.from_paths([_forward(A, d)], [0.0])
+    return evaluate_candidates(belief, np.array([0]), paths, ctx.controller, ctx.tracker, ctx.sensor, ctx.world,
+                               horizon_steps=ctx.horizon_steps, c_fail=c_fail, time_weight=time_weight)
+
+
+@pytest.mark.parametrize("weights", [(0.5, 0.5), (0.8, 0.2), (0.3, 0.7)])
+def test_scores_weigh_each_hypothesis_by_its_weight(ctx, weights):
+    b = _belief(weights)
+    ev = _evaluate(ctx, b, 0.2, c_fail=0.0, time_weight=0.0)
+    w = np.asarray(weights)
+    assert ev.removed.shape == (1, 2)
+    assert ev.gain[0] == pytest.approx(ev.removed[0] @ w)
+    assert ev.score[0] == pytest.approx(ev.gain[0])
+    assert ev.removed[0].tolist() == [1.0, 1.0]  # either way the unique landmark tells them apart
+    assert ev.collision_prob[0] == 0.0
+    # the time term: score falls by time_weight per expected second
+    ev_t = _evaluate(ctx, b, 0.2, c_fail=0.0, time_weight=0.5)
+    assert ev_t.score[0] == pytest.approx(ev.score[0] - 0.5 * ev.expected_time[0])
+    assert ev.expected_time[0] > 0
+
+
+def test_a_collision_under_one_hypothesis_costs_c_fail_over_its_time_weighted_by_that_hypothesis(ctx):
+    w = np.array([0.8, 0.2])
+    b = _belief(w)
+    far = _evaluate(ctx, b, 0.6, c_fail=0.0, time_weight=0.0)
+    hit = _evaluate(ctx, b, 0.6, c_fail=1e6, time_weight=0.0)
+    assert far.collision_prob[0] == pytest.approx(0.2)  # only the truth at B meets the wall
+    penalty = far.score[0] - hit.score[0]
+    dt = ctx.motion.dt
+    # c_fail / T with T the collision's step: between c_fail / horizon and c_fail / 1, times w_B
+    assert 0.2 * 1e6 / ctx.horizon_steps <= penalty <= 0.2 * 1e6
+    steps_to_wall = (6.25 - B[0] - ctx.world.robot_radius) / (ctx.world.motion.max_speed * dt)
+    assert penalty == pytest.approx(0.2 * 1e6 / np.ceil(steps_to_wall), rel=0.5)
