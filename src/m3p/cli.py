@@ -20,6 +20,7 @@ import re
 import sys
 from pathlib import Path
 
+from . import __version__
 from .errors import ConfigError, M3PError
 from .planning.registry import PLANNERS
 
@@ -27,6 +28,10 @@ DEMO_POSE = (3.4, 0.6, -1.57)
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *a, **k):
+        k.setdefault("allow_abbrev", False)  # --max is not --max-time: say what you mean
+        super().__init__(*a, **k)
+
     def error(self, message):  # exit 2 with one short line, as argparse does, but name the tool
         self.print_usage(sys.stderr)
         sys.stderr.write(f"m3p: error: {message}\n")
@@ -87,8 +92,41 @@ def _in_flags(message: str) -> str:
     return re.sub(r"^(" + "|".join(_LEADING) + r"):", lambda m: _LEADING[m.group(1)] + ":", message)
 
 
+def _writable_dir(path: Path, option: str = "--out") -> Path:
+    """Create the output directory or say in one line why it cannot be."""
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"{option} {path}: is a file, not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"{option} {path}: cannot create it: {e.strerror}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise ConfigError(f"{option} {path}: not writable")
+    return path
+
+
+def _writable_file(path: Path, suffixes, option: str = "--out") -> Path:
+    if path.suffix.lower() not in suffixes:
+        raise ConfigError(f"{option} {path}: must end in {', '.join(suffixes)}")
+    if path.is_dir():
+        raise ConfigError(f"{option} {path}: is a directory, not a file")
+    _writable_dir(path.parent if str(path.parent) else Path("."), option)
+    return path
+
+
+def verdict(s: dict) -> str:
+    """One line: how the episode ended."""
+    tail = f"{s['replans']} replans, {s['collisions']} collisions"
+    if not s["localized"]:
+        return f"not localized in {s['sim_time_s']:.1f} s, {tail}"
+    err = s["final_error_m"]
+    where = f"error {100 * err:.1f} cm" if err < 1.0 else f"error {err:.2f} m"
+    return f"localized {'correctly' if s['correct'] else 'WRONGLY'} at {s['time_to_localize_s']:.1f} s, {where}, {tail}"
+
+
 def build_parser():
     p = _Parser(prog="m3p", description="Multi-Modal Motion Planner: a lost robot finds out where it is.")
+    p.add_argument("--version", action="version", version=f"m3p {__version__}")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     r = sub.add_parser("run", help="run one kidnapped-robot episode")
     r.add_argument("world", help="a built-in world name (see `m3p worlds`) or a world file path")
@@ -115,39 +153,43 @@ def build_parser():
     r.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     r.add_argument("--no-animation", action="store_true", help="skip episode.gif")
     d = sub.add_parser("demo", help="the maze from the authors' kidnapped pose; figures in runs/demo")
-    d.add_argument("--out", type=Path, default=Path("runs/demo"))
-    d.add_argument("--no-animation", action="store_true")
+    d.add_argument("--out", type=Path, default=Path("runs/demo"), help="output directory (default runs/demo)")
+    d.add_argument("--no-animation", action="store_true", help="skip episode.gif")
+    v = sub.add_parser("view", help="write RUN_DIR/replay.html: the episode replayed in a browser")
+    v.add_argument("run_dir", type=Path, help="a directory written by `m3p run --out`")
     sub.add_parser("worlds", help="list the built-in worlds")
     s = sub.add_parser("show", help="draw a world")
-    s.add_argument("world")
-    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("world", help="a built-in world name or a world file path")
+    s.add_argument("--out", type=Path, required=True, help="the picture to write (.png, .pdf or .svg)")
     b = sub.add_parser("bench", help="many kidnappings, every planner; resumable; report in DIR")
-    b.add_argument("worlds", nargs="+", metavar="WORLD")
+    b.add_argument("worlds", nargs="+", metavar="WORLD", help="built-in world names or world file paths")
     b.add_argument("--planners", default="m3p,random,spin,greedy,entropy",
                    help="comma list (default m3p,random,spin,greedy,entropy)")
     b.add_argument("--seeds", required=True, help="A:B (half-open range) or a comma list")
     b.add_argument("--workers", type=int, default=1, help="processes for --executor local (default 1)")
-    b.add_argument("--executor", choices=["local", "dask"], default="local")
+    b.add_argument("--executor", choices=["local", "dask"], default="local",
+                   help="local: a pool of --workers processes (default); dask: a Dask distributed cluster")
     b.add_argument("--scheduler", help="Dask scheduler address for --executor dask")
     b.add_argument("--max-time", type=_positive, default=300.0, help="simulated seconds per episode")
     b.add_argument("--p-miss", type=_probability, default=0.0, help="faults of the true robot, as for `m3p run`")
-    b.add_argument("--false-positive-rate", type=_nonneg, default=0.0)
-    b.add_argument("--noise-scale", type=_positive, default=1.0)
-    b.add_argument("--out", type=Path, required=True)
+    b.add_argument("--false-positive-rate", type=_nonneg, default=0.0,
+                   help="expected spurious detections per scan, as for `m3p run`")
+    b.add_argument("--noise-scale", type=_positive, default=1.0, help="true noise = K times the modelled, as for `m3p run`")
+    b.add_argument("--out", type=Path, required=True, help="directory for episodes.jsonl, report.md and the plots")
     b.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     rp = sub.add_parser("report", help="rebuild DIR/report.md and plots from DIR/episodes.jsonl")
-    rp.add_argument("dir", type=Path)
-    rp.add_argument("--json", action="store_true")
+    rp.add_argument("dir", type=Path, help="a benchmark directory (holding episodes.jsonl)")
+    rp.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     wg = sub.add_parser("world", help="generate a world file")
     wsub = wg.add_subparsers(dest="kind", required=True, parser_class=_Parser)
     rooms = wsub.add_parser("rooms", help="a grid of identical rooms with a few unique markers")
-    rooms.add_argument("--rows", type=int, required=True)
-    rooms.add_argument("--cols", type=int, required=True)
-    rooms.add_argument("--seed", type=_seed, default=0)
-    rooms.add_argument("--out", type=Path, required=True)
+    rooms.add_argument("--rows", type=int, required=True, help="rows of rooms (1-20)")
+    rooms.add_argument("--cols", type=int, required=True, help="rooms per row (1-20)")
+    rooms.add_argument("--seed", type=_seed, default=0, help="places the unique markers (default 0)")
+    rooms.add_argument("--out", type=Path, required=True, help="the world file to write (.yaml or .json)")
     f = sub.add_parser("perf", help="speed benchmarks (medians), as JSON with --json")
-    f.add_argument("--json", action="store_true")
-    f.add_argument("--repeats", type=int, default=3)
+    f.add_argument("--json", action="store_true", help="print the figures as one JSON line")
+    f.add_argument("--repeats", type=int, default=3, help="repeats per figure, the median is printed (default 3)")
     return p
 
 
@@ -169,6 +211,15 @@ def main(argv=None):
 def _dispatch(args):
     from .world import builtin_worlds, load_world
 
+    if args.cmd == "view":
+        from .viz.replay import write_replay
+
+        for f in ("log.npz", "events.jsonl"):
+            if not (args.run_dir / f).exists():
+                raise ConfigError(f"{args.run_dir}: no {f} here (write one with `m3p run ... --out DIR`)")
+        _writable_dir(args.run_dir, "run_dir")
+        print(f"wrote {write_replay(args.run_dir)}")
+        return 0
     if args.cmd == "worlds":
         for name, desc in builtin_worlds().items():
             print(f"{name:12s} {desc}")
@@ -177,8 +228,7 @@ def _dispatch(args):
         world = load_world(args.world)
         from .viz.plots import draw_world
 
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        draw_world(world, args.out)
+        draw_world(world, _writable_file(args.out, (".png", ".pdf", ".svg")))
         print(f"wrote {args.out}")
         return 0
     if args.cmd == "perf":
@@ -192,6 +242,7 @@ def _dispatch(args):
         from .report import bench_json, write_report
 
         planners = [p.strip() for p in args.planners.split(",") if p.strip()]
+        _writable_dir(args.out)
         recs = run_bench(args.worlds, planners, parse_seeds(args.seeds), args.out, workers=args.workers,
                          executor=args.executor, scheduler=args.scheduler, max_time=args.max_time,
                          faults=dict(p_miss=args.p_miss, false_positive_rate=args.false_positive_rate,
@@ -213,7 +264,7 @@ def _dispatch(args):
 
         if not (1 <= args.rows <= 20 and 1 <= args.cols <= 20):
             raise ConfigError("--rows and --cols: must be between 1 and 20")
-        write_world(rooms_world(args.rows, args.cols, seed=args.seed), args.out)
+        write_world(rooms_world(args.rows, args.cols, seed=args.seed), _writable_file(args.out, (".yaml", ".yml", ".json")))
         print(f"wrote {args.out}")
         return 0
     if args.cmd == "demo":
@@ -238,7 +289,7 @@ def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_t
     world = load_world(world_spec)
     cfg = Config(tracker=TrackerConfig(weight_model=weight_model), max_time=max_time)
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
+        _writable_dir(out)
     progress = (lambda s: print(s, file=sys.stderr, flush=True)) if as_json else (lambda s: print(s, flush=True))
     ep = run_episode(world, cfg, seed=seed, options=EpisodeOptions(
         true_pose=tuple(true_pose) if true_pose is not None else None, planner=planner,
@@ -255,7 +306,8 @@ def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_t
         print(json.dumps(s, indent=2))
         if out is not None:
             extra = "" if not animation else ", episode.gif"
-            print(f"wrote {out}/summary.json, log.npz, events.jsonl, summary.png, modes.png{extra}")
+            print(f"wrote {out}/summary.json, log.npz, events.jsonl, summary.png, modes.png{extra}, replay.html")
+        print(verdict(s))
     return _figure_errors(errors)
 
 

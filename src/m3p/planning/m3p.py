@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from ..errors import PlanningError
+from ..errors import ConfigError, PlanningError
 from ..geometry import angle_diff
 from .base import Candidate, Decision, PlanningContext, replan_reason
 from .infogain import evaluate_candidates
@@ -65,6 +65,11 @@ class M3PPlanner(SafePlanner):
     def __init__(self, ctx: PlanningContext, path_planner: str = "grid"):
         if path_planner not in PATH_PLANNERS:
             raise ValueError(f"path_planner must be 'grid' or 'rrtstar', got {path_planner!r}")
+        if path_planner == "rrtstar":
+            try:
+                import ompl  # noqa: F401  (OMPL is an extra: fail now, not at the first replan)
+            except ImportError:
+                raise ConfigError("path_planner 'rrtstar' needs OMPL: pip install 'm3p[rrtstar]'") from None
         super().__init__(ctx)
         self.path_planner = path_planner
         ctx.graph  # built (or read from the cache) now, not at the first replan

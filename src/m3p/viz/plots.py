@@ -185,6 +185,9 @@ def write_run_figures(run_dir: Path, animation: bool = True) -> list[str]:
                "modes.png": lambda p: modes_figure(arrays, p)}
     if animation:
         figures["episode.gif"] = lambda p: episode_animation(arrays, events, p)
+    from .replay import write_replay
+
+    figures["replay.html"] = lambda p: write_replay(run_dir, p)
     errors = []
     for name, draw in figures.items():
         try:

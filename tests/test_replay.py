@@ -1,0 +1,64 @@
+"""The replay viewer in a real browser: headless Chromium opens the demo's replay.html, the
+slider moves the drawn time, no console errors; screenshots are kept for a person to look at."""
+
+import os
+import shutil
+import time
+
+import pytest
+
+from m3p.sim import EpisodeOptions, run_episode
+from m3p.viz.plots import write_run_figures
+
+
+def _browser():
+    missing = [b for b in ("chromium", "chromedriver") if shutil.which(b) is None]
+    try:
+        from selenium import webdriver
+    except ImportError:
+        missing.append("selenium")
+    if missing:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI must install {missing} (.ci/run does)")
+        pytest.skip(f"no {missing} here")
+    from selenium.webdriver.chrome.options import Options
+    from selenium.webdriver.chrome.service import Service
+
+    o = Options()
+    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1300,1100"):
+        o.add_argument(a)
+    o.binary_location = shutil.which("chromium")
+    o.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    return webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=o)
+
+
+def test_the_demo_replay_plays_in_headless_chromium(maze, tmp_path):
+    from selenium.webdriver.common.by import By
+
+    out = tmp_path / "demo"
+    ep = run_episode(maze, seed=0, options=EpisodeOptions(true_pose=(3.4, 0.6, -1.57), out_dir=out))
+    assert write_run_figures(out, animation=False) == []
+    page = out / "replay.html"
+    assert 10_000 < page.stat().st_size < 5_000_000  # self-contained and small
+    text = page.read_text()
+    assert "http://" not in text and "https://" not in text  # nothing fetched from a network
+    driver = _browser()
+    try:
+        driver.get(page.as_uri())
+        time.sleep(0.5)
+        start = driver.find_element(By.ID, "time").text
+        driver.save_screenshot(str(tmp_path / "replay_start.png"))
+        driver.execute_script("const s = document.getElementById('slider'); s.value = s.max;"
+                              "s.dispatchEvent(new Event('input'));")
+        time.sleep(0.3)
+        end = driver.find_element(By.ID, "time").text
+        driver.save_screenshot(str(tmp_path / "replay_end.png"))
+        driver.find_element(By.ID, "play").click()  # plays from the start again
+        time.sleep(0.6)
+        playing = driver.find_element(By.ID, "time").text
+        errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+    finally:
+        driver.quit()
+    assert start.startswith("t = 0.1 s") and end.startswith(f"t = {ep.summary['sim_time_s']:.1f} s"), (start, end)
+    assert playing != end and not playing.startswith("t = 0.1 s "), playing
+    assert errors == []
