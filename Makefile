@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-dev
 DEMO_STAMP := $(VENV)/.installed
 
-.PHONY: demo test perf clean
+.PHONY: demo demo-picture test perf clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -21,6 +21,9 @@ $(DEMO_STAMP): pyproject.toml | $(BIN)/python
 
 demo: $(DEMO_STAMP)
 	$(BIN)/m3p demo
+
+demo-picture: demo  # the README's picture, from the demo just run (tests/test_readme.py checks it)
+	cp runs/demo/summary.png docs/demo_summary.png
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -118,7 +118,9 @@ class LocalizationAgent:
         streams = make_streams(seed)
         self._rng, self._errand_rng = streams.planner, streams.patrol
         self._map_ids = np.unique(self.sensor.lm_ids)
-        self.events: list[dict] = []  # init, replan, fallback, prune, merge, bump, kidnap_suspected, localized
+        # init_start, init, replan, fallback, rollouts_truncated, prune, merge, inconsistent, bump,
+        # kidnap_suspected, reset, localized
+        self.events: list[dict] = []
         self.decisions: list = []  # every Decision of ``planner`` (not of the errands)
         self.t = 0.0  # s, the sum of the dts given
         self.reset(_log=False)
@@ -260,6 +262,7 @@ class LocalizationAgent:
         if self.belief is None:
             self.belief = dense_prior(self.world, ic)
             self._init = _InitState(prior_modes=len(self.belief), history=[len(self.belief)])
+            self._event("init_start", prior_modes=len(self.belief))
         s = self._init
         self.belief, _ = self._advance(u, dt, det, temper=ic.likelihood_temper)
         s.seen += len(det)

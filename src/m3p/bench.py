@@ -92,27 +92,17 @@ def read_episodes(path: Path) -> list[dict]:
     return out
 
 
-class _Progress:
-    def __init__(self, total, stream=sys.stderr):
-        self.total, self.done, self.t0, self.stream = total, 0, time.perf_counter(), stream
-        self.tty = hasattr(stream, "isatty") and stream.isatty()
+def _progress_bar(total: int, enabled: bool):
+    """A tqdm bar on stderr: episodes done, rate, time left, and the last episode's outcome."""
+    from tqdm import tqdm
 
-    def tick(self, rec):
-        self.done += 1
-        el = time.perf_counter() - self.t0
-        rate = self.done / max(el, 1e-9)
-        left = (self.total - self.done) / max(rate, 1e-9)
-        n = 30
-        fill = int(n * self.done / max(self.total, 1))
-        what = "error" if "error" in rec else ("correct" if rec.get("correct") else "not correct")
-        line = (f"[{'#' * fill}{'.' * (n - fill)}] {self.done}/{self.total} episodes, {rate * 60:.1f}/min, "
-                f"{left / 60:.1f} min left | {rec['world']} {rec['planner']} seed {rec['seed']}: {what}")
-        self.stream.write(("\r" + line + " " * 4) if self.tty else line + "\n")
-        self.stream.flush()
+    return tqdm(total=total, unit="episode", file=sys.stderr, disable=not enabled, dynamic_ncols=True,
+                smoothing=0.1)
 
-    def close(self):
-        if self.tty:
-            self.stream.write("\n")
+
+def _outcome(rec) -> str:
+    what = "error" if "error" in rec else ("correct" if rec.get("correct") else "not correct")
+    return f"{rec['world']} {rec['planner']} seed {rec['seed']}: {what}"
 
 
 def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor: str = "local",
@@ -139,7 +129,7 @@ def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor:
     path = out / "episodes.jsonl"
     done = {episode_key(r) for r in read_episodes(path) if "error" not in r}
     tasks = [(w, p, s) for w in worlds for s in seeds for p in planners if (w, p, s) + fkey not in done]
-    bar = _Progress(len(tasks)) if progress else None
+    bar = _progress_bar(len(tasks), progress)
     if path.exists() and path.stat().st_size and not path.read_bytes().endswith(b"\n"):
         with open(path, "a") as fh:  # a torn last line from a crash: end it, it is skipped
             fh.write("\n")
@@ -148,8 +138,8 @@ def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor:
             fh.write(json.dumps(rec) + "\n")
             fh.flush()
             os.fsync(fh.fileno())  # on disk before the next one: a crash keeps it
-            if bar:
-                bar.tick(rec)
+            bar.set_postfix_str(_outcome(rec), refresh=False)
+            bar.update(1)
 
         if tasks:
             if executor == "local":
@@ -158,8 +148,7 @@ def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor:
                 _run_dask(tasks, scheduler, max_time, faults, record)
             else:
                 raise ConfigError(f"executor: must be local or dask, got {executor!r}")
-    if bar:
-        bar.close()
+    bar.close()
     keys = {(w, p, s) + fkey for w in worlds for p in planners for s in seeds}
     recs = {}
     for r in read_episodes(path):  # the last record of an episode wins (a retried error)

@@ -298,7 +298,19 @@ def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_t
     if out is not None:
         from .viz.plots import write_run_figures
 
-        errors = write_run_figures(out, animation=animation)
+        bar = None
+        if animation:
+            from tqdm import tqdm
+
+            bar = tqdm(total=120, desc="rendering episode.gif", unit="frame", file=sys.stderr, leave=False)
+
+        def frames_done(i, n):
+            bar.total = n
+            bar.update(i - bar.n)
+
+        errors = write_run_figures(out, animation=animation, progress=frames_done if bar else None)
+        if bar:
+            bar.close()
     if as_json:
         print(json.dumps(ep.summary))
     else:

@@ -136,12 +136,12 @@ def _report_lines(stats, records, command):
               "tells the true hypothesis apart from every other (a lower bound). False alarms: the kidnap "
               "detector firing while a mode still held the truth, per hour of simulated time.", ""]
     for w, byp in stats.items():
-        lines += [f"## {w}", "",
+        lines += [f"## {world_title(w)}", "",
                   "| planner | episodes | success (95% CI) | wrong mode | not localized | time to localize s "
                   "| ratio to oracle | path m | replans | collisions | planning s / replan "
                   "| false alarms (per h) |",
                   "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-        for p, s in byp.items():
+        for p, s in ((p, byp[p]) for p in _order(byp)):
             lo, hi = s["success_ci95"]
             lines.append(
                 f"| {p} | {s['episodes']} | {100 * s['success_rate']:.0f}% ({100 * lo:.0f}-{100 * hi:.0f}%) "
@@ -166,56 +166,85 @@ def _pyplot():
     return plt
 
 
+def _order(labels):
+    """Planners in one order in every world (m3p, then the baselines), each fault-free run
+    before its faulty ones."""
+    from .planning.registry import PLANNERS
+
+    def key(lab):
+        base = lab.split(" (")[0]
+        return (PLANNERS.index(base) if base in PLANNERS else len(PLANNERS), base, " (" in lab, lab)
+
+    return sorted(labels, key=key)
+
+
+def world_title(w: str) -> str:
+    """A world's name for a title: a built-in name as it is, a file by its stem."""
+    return Path(w).stem if ("/" in w or w.endswith((".yaml", ".yml", ".json"))) else w
+
+
 def _success_plot(path, records, stats):
     plt = _pyplot()
     worlds = list(stats)
-    fig, axes = plt.subplots(1, len(worlds), figsize=(4.5 * len(worlds), 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(worlds), figsize=(4.8 * len(worlds), 3.8), squeeze=False, layout="constrained")
     for ax, w in zip(axes[0], worlds):
-        ps = list(stats[w])
+        ps = _order(stats[w])
         rate = np.array([100 * stats[w][p]["success_rate"] for p in ps])
         ci = 100 * np.array([stats[w][p]["success_ci95"] for p in ps]).reshape(-1, 2)
         err = np.maximum(0.0, [rate - ci[:, 0], ci[:, 1] - rate])  # the interval holds the rate
-        ax.bar(ps, rate, yerr=err, capsize=4, color="tab:blue", alpha=0.8)
+        x = np.arange(len(ps))
+        ax.bar(x, rate, yerr=err, capsize=4, color=["tab:green" if p == "m3p" else "tab:blue" for p in ps], alpha=0.8)
+        for xi, p, r in zip(x, ps, rate):
+            ax.text(xi, 2, f"n={stats[w][p]['episodes']}", ha="center", va="bottom", fontsize=7, color="white")
+        ax.set_xticks(x, ps, rotation=20, ha="right", fontsize=8)
         ax.set_ylim(0, 105)
-        ax.set_title(f"{w}: success (95% Wilson)")
+        ax.set_title(f"{world_title(w)}: success (95% Wilson)", fontsize=10)
         ax.set_ylabel("% of episodes")
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
 def _time_plot(path, records, stats):
+    """Time to localize of the successes, per planner, beside the oracle bound of the same seeds."""
     plt = _pyplot()
     worlds = list(stats)
-    fig, axes = plt.subplots(1, len(worlds), figsize=(4.5 * len(worlds), 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(worlds), figsize=(4.8 * len(worlds), 3.8), squeeze=False, layout="constrained")
     for ax, w in zip(axes[0], worlds):
-        ps = list(stats[w])
+        ps = _order(stats[w])
         data = [[r["time_to_localize_s"] for r in records if r["world"] == w and label(r) == p and success(r)]
                 for p in ps]
+        seeds = {r["seed"] for r in records if r["world"] == w}
+        oracle = sorted({(r["seed"], r["oracle_time_s"]) for r in records
+                         if r["world"] == w and r.get("oracle_time_s") is not None and r["seed"] in seeds})
+        data = [[t for _, t in oracle]] + data
+        names = ["oracle bound"] + ps
         pos = [i for i, d in enumerate(data) if d]
         if pos:
-            ax.boxplot([data[i] for i in pos], positions=pos, widths=0.6, showfliers=True)
-        ax.set_xticks(range(len(ps)), ps)
-        ax.set_title(f"{w}: time to localize (successes)")
+            bp = ax.boxplot([data[i] for i in pos], positions=pos, widths=0.6, showfliers=True, patch_artist=True)
+            for i, box in zip(pos, bp["boxes"]):
+                box.set_facecolor("0.85" if i == 0 else ("#b7e4b7" if names[i] == "m3p" else "#c6dbef"))
+        ax.set_xticks(range(len(names)), [f"{n}\nn={len(d)}" for n, d in zip(names, data)], rotation=20,
+                      ha="right", fontsize=7)
+        ax.set_title(f"{world_title(w)}: time to localize (successes)", fontsize=10)
         ax.set_ylabel("simulated s")
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
 def _planning_time_plot(path, records, stats):
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.5, 3.8))
-    for p in sorted({label(r) for r in records}):
+    fig, ax = plt.subplots(figsize=(6, 4), layout="constrained")
+    for p in _order({label(r) for r in records}):
         pts = np.array([x for r in records if label(r) == p for x in r.get("replan_detail", [])], dtype=float)
         if len(pts):
-            ax.scatter(pts[:, 0], pts[:, 1], s=8, alpha=0.5, label=p)
+            ax.scatter(pts[:, 0], np.maximum(pts[:, 1], 1e-4), s=8, alpha=0.5, label=f"{p} (n={len(pts)})")
+    ax.set_yscale("log")
     ax.set_xlabel("modes at replan")
-    ax.set_ylabel("replan wall time, s")
-    ax.set_title("planning time against number of modes")
+    ax.set_ylabel("replan wall time, s (log)")
+    ax.set_title("planning time against number of modes: "
+                 + ", ".join(world_title(w) for w in stats), fontsize=9)
     if ax.get_legend_handles_labels()[0]:
-        ax.legend()
-    fig.tight_layout()
+        ax.legend(fontsize=7)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

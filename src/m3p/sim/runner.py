@@ -154,7 +154,9 @@ class _Recorder:
             data["truth_held"] = held
             self.say(f"t={t:6.1f}s the belief no longer explains the scans: global re-initialization")
         self.log.event(t, kind, **data)
-        if kind == "init":
+        if kind == "init_start":
+            self.say(f"t={t:6.1f}s initializing: {ev['prior_modes']} prior modes; still scans, then turning in place")
+        elif kind == "init":
             self._on_init(ev)
         elif kind == "replan" and ev["planner"] == self.agent.planner.name:
             best = next((c for k, c in enumerate(ev["candidates"]) if k == ev["chosen"]), None)

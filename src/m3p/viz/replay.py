@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..geometry import se2_between, se2_compose
 from ..sim.log import load_log
+from .frames import as_driven, true_pose_at
 
 MAX_MODES_DRAWN = 64  # per step, heaviest first: a prior of 10^5 modes is shown by its count
 
@@ -46,26 +46,19 @@ def _steps(arrays):
     return out
 
 
-def _true_pose_at(steps, t):
-    ts = np.array([s["t"] for s in steps])
-    k = int(np.clip(np.searchsorted(ts, t - 1e-9), 0, len(ts) - 1))
-    return np.array(steps[k]["pose"])
-
-
 def _replans(events, steps):
     out = []
     for e in events:
         if e["type"] != "replan":
             continue
-        truth = _true_pose_at(steps, e["t"])
+        truth = true_pose_at([s["t"] for s in steps], [s["pose"] for s in steps], e["t"])
         means = np.asarray(e["means"], dtype=float).reshape(-1, 3)
         ids = list(e["ids"])
         cands = []
         for k, c in enumerate(e["candidates"]):
             path = np.asarray(c["path"], dtype=float).reshape(-1, 2)
             mode = means[ids.index(c["mode_id"])] if c["mode_id"] in ids else truth
-            pts = np.column_stack([path, np.zeros(len(path))])
-            driven = se2_compose(truth[None], se2_between(mode[None], pts))[:, :2]
+            driven = as_driven(path, mode, truth)
             cands.append({"mode_id": int(c["mode_id"]), "score": round(float(c.get("score", 0.0)), 4),
                           "gain": c.get("gain"), "collision_prob": c.get("collision_prob"),
                           "expected_time": c.get("expected_time"), "path": _r(path), "driven": _r(driven),
