@@ -134,16 +134,21 @@ def test_a_failing_episode_is_recorded_and_the_others_go_on(tmp_path, monkeypatc
 def test_faults_are_part_of_an_episodes_identity(tmp_path):
     faults = {"p_miss": 0.2, "false_positive_rate": 0.1, "noise_scale": 1.5}
     plain = run_bench([WORLD], ["spin"], [0], tmp_path, max_time=3.0, progress=False)
-    faulty = run_bench([WORLD], ["spin"], [0], tmp_path, max_time=3.0, faults=faults, progress=False)
+    faulty = run_bench([WORLD], ["spin"], [0], tmp_path, max_time=3.0, settings=faults, progress=False)
     assert len(plain) == len(faulty) == 1
     assert faulty[0]["p_miss"] == 0.2 and plain[0]["p_miss"] == 0.0
     assert len(read_episodes(tmp_path / "episodes.jsonl")) == 2  # both kept, neither skipped the other
-    again = run_bench([WORLD], ["spin"], [0], tmp_path, max_time=3.0, faults=faults, progress=False)
+    again = run_bench([WORLD], ["spin"], [0], tmp_path, max_time=3.0, settings=faults, progress=False)
     assert again == faulty and len(read_episodes(tmp_path / "episodes.jsonl")) == 2  # resumed: nothing rerun
     stats = write_report(tmp_path).stats
     assert set(stats[WORLD]) == {"spin", "spin (miss 0.2, fp 0.1, noise x1.5)"}
-    with pytest.raises(ConfigError, match="faults"):
-        run_bench([WORLD], ["spin"], [0], tmp_path, faults={"p_mis": 0.2}, progress=False)
+    with pytest.raises(ConfigError, match="settings"):
+        run_bench([WORLD], ["spin"], [0], tmp_path, settings={"p_mis": 0.2}, progress=False)
+    # the other settings are part of the identity too, and name the label
+    paper = run_bench([WORLD], ["spin"], [0], tmp_path, max_time=3.0, settings={"weight_model": "paper"},
+                      progress=False)
+    assert paper[0]["weight_model"] == "paper" and len(read_episodes(tmp_path / "episodes.jsonl")) == 3
+    assert "spin (paper weights)" in write_report(tmp_path).stats[WORLD]
 
 
 def test_dask_executor_against_a_local_cluster(tmp_path):

@@ -16,6 +16,8 @@ import time
 import traceback
 from pathlib import Path
 
+import numpy as np
+
 from .errors import ConfigError
 
 
@@ -41,35 +43,62 @@ def parse_seeds(text: str) -> list[int]:
 
 NO_FAULTS = {"p_miss": 0.0, "false_positive_rate": 0.0, "noise_scale": 1.0}
 FAULT_KEYS = tuple(NO_FAULTS)
+# everything but world, planner and seed that makes an episode what it is, with the value that
+# records written before the setting existed had
+DEFAULTS = {**NO_FAULTS, "path_planner": "grid", "weight_model": "detection", "kidnap_at": None, "kidnap_to": None}
+
+
+def _norm(k, v):
+    if k in NO_FAULTS or (k == "kidnap_at" and v is not None):
+        return float(v)
+    if k == "kidnap_to" and v is not None:
+        return tuple(round(float(x), 6) for x in v)
+    return v
+
+
+def settings_key(settings: dict) -> tuple:
+    return tuple(_norm(k, settings.get(k, d)) for k, d in DEFAULTS.items())
 
 
 def episode_key(rec: dict) -> tuple:
-    """What identifies an episode of a benchmark: world, planner, seed and the fault settings
-    (records written before faults existed are fault-free)."""
-    return (rec["world"], rec["planner"], int(rec["seed"])) + tuple(float(rec.get(k, NO_FAULTS[k]))
-                                                                    for k in FAULT_KEYS)
+    """What identifies an episode of a benchmark: world, planner, seed and its settings (the
+    faults, the path planner, the weight model, the kidnapping)."""
+    return (rec["world"], rec["planner"], int(rec["seed"])) + settings_key(rec)
 
 
-def run_one(world_spec: str, planner: str, seed: int, max_time: float, faults: dict | None = None) -> dict:
-    """One episode as a JSON-able record; never raises (errors are recorded). ``faults``:
-    p_miss, false_positive_rate, noise_scale of the true robot (EpisodeOptions)."""
+def run_one(world_spec: str, planner: str, seed: int, max_time: float, settings: dict | None = None,
+            run_dir: str | None = None) -> dict:
+    """One episode as a JSON-able record; never raises (errors are recorded). ``settings``:
+    any of DEFAULTS (the true robot's faults, path_planner, weight_model, kidnap_at, kidnap_to).
+    ``run_dir``: also keep the episode's log there, with its replay.html."""
     t0 = time.perf_counter()
+    st = {**DEFAULTS, **(settings or {})}
     try:
-        from .config import Config
+        from .config import Config, TrackerConfig
         from .sim import EpisodeOptions, run_episode
         from .world import load_world
 
         world = load_world(world_spec)
-        ep = run_episode(world, Config(max_time=max_time), seed=seed,
-                         options=EpisodeOptions(planner=planner, oracle=True, **(faults or {})))
+        cfg = Config(tracker=TrackerConfig(weight_model=st["weight_model"]), max_time=max_time)
+        opts = {k: st[k] for k in (*FAULT_KEYS, "path_planner", "kidnap_at", "kidnap_to")}
+        ep = run_episode(world, cfg, seed=seed, options=EpisodeOptions(planner=planner, oracle=True, out_dir=run_dir,
+                                                                       **opts))
         rec = dict(ep.summary)
         rec["replan_detail"] = [[int(d.n_modes), round(float(d.wall_s), 6)] for d in ep.decisions]
+        if run_dir is not None:
+            rec["run_dir"] = str(run_dir)
+            try:
+                from .viz.replay import write_replay
+
+                write_replay(Path(run_dir))
+            except Exception as e:  # the episode stands without its replay
+                rec["replay_error"] = f"{type(e).__name__}: {e}"
     except Exception as e:  # recorded, never stops the others
         rec = {"planner": planner, "seed": int(seed), "error": f"{type(e).__name__}: {e}",
-               "traceback": traceback.format_exc(limit=5), "wall_s": round(time.perf_counter() - t0, 6),
-               **NO_FAULTS, **(faults or {})}
+               "traceback": traceback.format_exc(limit=5), "wall_s": round(time.perf_counter() - t0, 6), **st}
     rec["world"] = world_spec
     rec["planner"] = planner
+    rec["path_planner"], rec["weight_model"] = st["path_planner"], st["weight_model"]
     rec["max_time_s"] = float(max_time)
     return rec
 
@@ -92,6 +121,17 @@ def read_episodes(path: Path) -> list[dict]:
     return out
 
 
+def _run_dir(out: Path, world: str, planner: str, seed: int, settings: dict) -> str:
+    """out/runs/<world>-<planner>-s<seed>, plus a short hash of the settings that differ from
+    the defaults (so runs with and without faults keep apart)."""
+    import hashlib
+
+    stem = Path(world).stem if ("/" in world or world.endswith((".yaml", ".yml", ".json"))) else world
+    extra = {k: v for k, v in settings.items() if _norm(k, v) != _norm(k, DEFAULTS[k])}
+    tag = "-" + hashlib.sha1(json.dumps(extra, sort_keys=True, default=list).encode()).hexdigest()[:6] if extra else ""
+    return str(out / "runs" / f"{stem}-{planner}-s{seed}{tag}")
+
+
 def _progress_bar(total: int, enabled: bool):
     """A tqdm bar on stderr: episodes done, rate, time left, and the last episode's outcome."""
     from tqdm import tqdm
@@ -106,29 +146,37 @@ def _outcome(rec) -> str:
 
 
 def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor: str = "local",
-              scheduler: str | None = None, max_time: float = 300.0, faults: dict | None = None,
-              progress=True) -> list[dict]:
+              scheduler: str | None = None, max_time: float = 300.0, settings: dict | None = None,
+              progress=True, keep_runs: bool = False) -> list[dict]:
     """Run what is not yet in out/episodes.jsonl; return every record of the benchmark.
-    ``faults`` (p_miss, false_positive_rate, noise_scale) apply to every episode and are part
-    of each episode's identity: one directory can hold runs with and without faults."""
+    ``settings`` (any of DEFAULTS: the true robot's faults p_miss, false_positive_rate,
+    noise_scale; path_planner; weight_model; kidnap_at and kidnap_to) apply to every episode
+    and are part of each episode's identity: one directory can hold runs with and without.
+    ``keep_runs``: keep every episode's log and replay.html under out/runs/."""
     from .sim.runner import PLANNERS
     from .world import load_world
 
     for p in planners:
         if p not in PLANNERS:
             raise ConfigError(f"planners: unknown planner {p!r} (choose from {', '.join(PLANNERS)})")
-    for w in worlds:
-        load_world(w)  # bad worlds fail here, with exit 2, before any work
+    for w in worlds:  # bad worlds (and a kidnapping into a wall) fail here, with exit 2, before any work
+        world = load_world(w)
+        if (settings or {}).get("kidnap_to") is not None:
+            from .world.loader import check_pose
+
+            check_pose(world, np.asarray(settings["kidnap_to"], dtype=float), "kidnap_to")
     if workers < 1:
         raise ConfigError("workers: must be >= 1")
-    faults = {**NO_FAULTS, **(faults or {})}
-    if set(faults) != set(FAULT_KEYS):
-        raise ConfigError(f"faults: unknown keys {sorted(set(faults) - set(FAULT_KEYS))}")
-    fkey = tuple(float(faults[k]) for k in FAULT_KEYS)
+    unknown = sorted(set(settings or {}) - set(DEFAULTS))
+    if unknown:
+        raise ConfigError(f"settings: unknown keys {unknown}")
+    settings = {**DEFAULTS, **(settings or {})}
+    fkey = settings_key(settings)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "episodes.jsonl"
     done = {episode_key(r) for r in read_episodes(path) if "error" not in r}
-    tasks = [(w, p, s) for w in worlds for s in seeds for p in planners if (w, p, s) + fkey not in done]
+    tasks = [(w, p, s, _run_dir(out, w, p, s, settings) if keep_runs else None)
+             for w in worlds for s in seeds for p in planners if (w, p, s) + fkey not in done]
     bar = _progress_bar(len(tasks), progress)
     if path.exists() and path.stat().st_size and not path.read_bytes().endswith(b"\n"):
         with open(path, "a") as fh:  # a torn last line from a crash: end it, it is skipped
@@ -143,9 +191,9 @@ def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor:
 
         if tasks:
             if executor == "local":
-                _run_local(tasks, workers, max_time, faults, record)
+                _run_local(tasks, workers, max_time, settings, record)
             elif executor == "dask":
-                _run_dask(tasks, scheduler, max_time, faults, record)
+                _run_dask(tasks, scheduler, max_time, settings, record)
             else:
                 raise ConfigError(f"executor: must be local or dask, got {executor!r}")
     bar.close()
@@ -158,22 +206,22 @@ def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor:
     return list(recs.values())
 
 
-def _run_local(tasks, workers, max_time, faults, record):
+def _run_local(tasks, workers, max_time, settings, record):
     if workers == 1:
-        for w, p, s in tasks:
-            record(run_one(w, p, s, max_time, faults))
+        for w, p, s, d in tasks:
+            record(run_one(w, p, s, max_time, settings, d))
         return
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     # spawn: fresh interpreters, no state forked from the parent (OMPL, caches, RNGs)
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-        futs = [ex.submit(run_one, w, p, s, max_time, faults) for w, p, s in tasks]
+        futs = [ex.submit(run_one, w, p, s, max_time, settings, d) for w, p, s, d in tasks]
         for f in as_completed(futs):
             record(f.result())
 
 
-def _run_dask(tasks, scheduler, max_time, faults, record):
+def _run_dask(tasks, scheduler, max_time, settings, record):
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -185,7 +233,7 @@ def _run_dask(tasks, scheduler, max_time, faults, record):
     except (OSError, TimeoutError) as e:
         raise ConfigError(f"scheduler: cannot reach {scheduler}: {e}") from None
     try:
-        futs = [client.submit(run_one, w, p, s, max_time, faults, pure=False) for w, p, s in tasks]
+        futs = [client.submit(run_one, w, p, s, max_time, settings, d, pure=False) for w, p, s, d in tasks]
         for f in as_completed(futs):
             record(f.result())
     finally:

@@ -163,8 +163,8 @@ def build_parser():
     s.add_argument("--out", type=Path, required=True, help="the picture to write (.png, .pdf or .svg)")
     b = sub.add_parser("bench", help="many kidnappings, every planner; resumable; report in DIR")
     b.add_argument("worlds", nargs="+", metavar="WORLD", help="built-in world names or world file paths")
-    b.add_argument("--planners", default="m3p,random,spin,greedy,entropy",
-                   help="comma list (default m3p,random,spin,greedy,entropy)")
+    b.add_argument("--planners", "--planner", dest="planners", default="m3p,random,spin,greedy,entropy",
+                   help="comma list (default m3p,random,spin,greedy,entropy); --planner is the same option")
     b.add_argument("--seeds", required=True, help="A:B (half-open range) or a comma list")
     b.add_argument("--workers", type=int, default=1, help="processes for --executor local (default 1)")
     b.add_argument("--executor", choices=["local", "dask"], default="local",
@@ -175,7 +175,13 @@ def build_parser():
     b.add_argument("--false-positive-rate", type=_nonneg, default=0.0,
                    help="expected spurious detections per scan, as for `m3p run`")
     b.add_argument("--noise-scale", type=_positive, default=1.0, help="true noise = K times the modelled, as for `m3p run`")
+    b.add_argument("--path-planner", default="grid", choices=["grid", "rrtstar"], help="as for `m3p run`")
+    b.add_argument("--weight-model", default="detection", choices=["detection", "paper"], help="as for `m3p run`")
+    b.add_argument("--kidnap-at", type=_nonneg, metavar="T", help="kidnap every episode at T s, as for `m3p run`")
+    b.add_argument("--kidnap-to", type=_finite, nargs=3, metavar=("X", "Y", "THETA"), help="as for `m3p run`")
     b.add_argument("--out", type=Path, required=True, help="directory for episodes.jsonl, report.md and the plots")
+    b.add_argument("--keep-runs", action="store_true",
+                   help="keep every episode's log and replay.html under OUT/runs (linked from report.html)")
     b.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     rp = sub.add_parser("report", help="rebuild DIR/report.md and plots from DIR/episodes.jsonl")
     rp.add_argument("dir", type=Path, help="a benchmark directory (holding episodes.jsonl)")
@@ -241,15 +247,21 @@ def _dispatch(args):
         from .bench import parse_seeds, run_bench
         from .report import bench_json, write_report
 
-        planners = [p.strip() for p in args.planners.split(",") if p.strip()]
+        planners = list(dict.fromkeys(p.strip() for p in args.planners.split(",") if p.strip()))
+        if (args.kidnap_at is None) != (args.kidnap_to is None):
+            raise ConfigError("--kidnap-at and --kidnap-to: give both or neither")
         _writable_dir(args.out)
         recs = run_bench(args.worlds, planners, parse_seeds(args.seeds), args.out, workers=args.workers,
                          executor=args.executor, scheduler=args.scheduler, max_time=args.max_time,
-                         faults=dict(p_miss=args.p_miss, false_positive_rate=args.false_positive_rate,
-                                     noise_scale=args.noise_scale))
+                         settings=dict(p_miss=args.p_miss, false_positive_rate=args.false_positive_rate,
+                                       noise_scale=args.noise_scale, path_planner=args.path_planner,
+                                       weight_model=args.weight_model, kidnap_at=args.kidnap_at,
+                                       kidnap_to=tuple(args.kidnap_to) if args.kidnap_to else None),
+                         keep_runs=args.keep_runs)
         cmd = "m3p " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("m3p") else None
         rep = write_report(args.out, command=cmd)
-        print(json.dumps(bench_json(rep.stats)) if args.json else f"{len(recs)} episodes; wrote {args.out}/report.md")
+        print(json.dumps(bench_json(rep.stats)) if args.json
+              else f"{len(recs)} episodes; wrote {args.out}/report.md and report.html")
         return _figure_errors(rep.figure_errors)
     if args.cmd == "report":
         from .report import bench_json, write_report

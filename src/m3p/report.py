@@ -11,6 +11,8 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import os
+
 import numpy as np
 from scipy.stats import binomtest
 
@@ -39,12 +41,18 @@ def success(r) -> bool:
 
 
 def label(r) -> str:
-    """The planner's name, with the true robot's faults when there were any."""
+    """The planner's name, with what differs from the default settings: the true robot's
+    faults, the path planner, the weight model, a kidnapping."""
     f = [(k, r.get(k, d)) for k, d in NO_FAULTS.items() if r.get(k, d) != d]
-    if not f:
-        return r["planner"]
     short = {"p_miss": "miss", "false_positive_rate": "fp", "noise_scale": "noise x"}
-    return r["planner"] + " (" + ", ".join(f"{short[k]}{'' if k == 'noise_scale' else ' '}{v:g}" for k, v in f) + ")"
+    tags = [f"{short[k]}{'' if k == 'noise_scale' else ' '}{v:g}" for k, v in f]
+    if r.get("path_planner", "grid") != "grid":
+        tags.append(r["path_planner"])
+    if r.get("weight_model", "detection") != "detection":
+        tags.append(f"{r['weight_model']} weights")
+    if r.get("kidnap_at") is not None:
+        tags.append(f"kidnapped at {r['kidnap_at']:g} s")
+    return r["planner"] + (" (" + ", ".join(tags) + ")" if tags else "")
 
 
 def summarize(records) -> dict:
@@ -114,6 +122,7 @@ def write_report(directory: Path, command: str | None = None) -> Report:
     stats = summarize(records)
     lines = _report_lines(stats, records, command)
     (directory / "report.md").write_text("\n".join(lines))
+    (directory / "report.html").write_text(_report_html(directory, stats, records, command))
     errors = []
     for name, draw in FIGURES.items():
         try:
@@ -124,6 +133,51 @@ def write_report(directory: Path, command: str | None = None) -> Report:
         lines += ["Figures that could not be drawn:", ""] + [f"- {e}" for e in errors] + [""]
         (directory / "report.md").write_text("\n".join(lines))
     return Report(stats, errors)
+
+
+def _report_html(directory, stats, records, command) -> str:
+    """report.html: the tables, the plots beside it, and a link to every episode's replay that
+    was kept (``m3p bench --keep-runs``)."""
+    from html import escape
+
+    head = ["planner", "episodes", "success (95% CI)", "wrong mode", "not localized", "time to localize s",
+            "ratio to oracle", "path m", "replans", "collisions", "planning s / replan"]
+    out = ["<!DOCTYPE html><html><head><meta charset='utf-8'><title>m3p benchmark report</title><style>",
+           "body{font:13px system-ui,sans-serif;margin:16px}table{border-collapse:collapse}"
+           "td,th{border:1px solid #ddd;padding:3px 6px;text-align:right}th{background:#f2f2f2}"
+           "td:first-child{text-align:left}img{max-width:100%;margin:6px 0}.ok{color:#1a7f37}.bad{color:#c0392b}",
+           "</style></head><body><h1>Benchmark report</h1>",
+           f"<p>{len(records)} episodes from episodes.jsonl. Success: localized on the correct mode (0.2 m, "
+           "0.3 rad) with no collision; median [quartiles], times and ratios over the successes.</p>"]
+    if command:
+        out.append(f"<pre>{escape(command)}</pre>")
+    for w, byp in stats.items():
+        out.append(f"<h2>{escape(world_title(w))}</h2><table><tr>" + "".join(f"<th>{h}</th>" for h in head) + "</tr>")
+        for p in _order(byp):
+            st = byp[p]
+            lo, hi = st["success_ci95"]
+            cells = [p, st["episodes"], f"{100 * st['success_rate']:.0f}% ({100 * lo:.0f}-{100 * hi:.0f}%)",
+                     st["wrong_mode"], st["not_localized"], _fmt(st["time_to_localize_q"]), _fmt(st["oracle_ratio_q"]),
+                     _fmt(st["path_length_q"], nd=2), _fmt(st["replans_q"], nd=0),
+                     f"{st['collisions']} in {st['episodes_with_collision']} ep.", _fmt(st["replan_wall_q"], nd=3)]
+            out.append("<tr>" + "".join(f"<td>{escape(str(c))}</td>" for c in cells) + "</tr>")
+        out.append("</table>")
+        kept = [r for r in records if r["world"] == w and r.get("run_dir")
+                and (Path(r["run_dir"]) / "replay.html").exists()]
+        if kept:
+            out.append("<p>Replays:</p><ul>")
+            for p in _order({label(r) for r in kept}):
+                links = []
+                for r in sorted((r for r in kept if label(r) == p), key=lambda r: r["seed"]):
+                    href = escape(os.path.relpath(Path(r["run_dir"]) / "replay.html", directory))
+                    cls = "ok" if success(r) else "bad"
+                    links.append(f"<a class='{cls}' href='{href}'>{r['seed']}</a>")
+                out.append(f"<li>{escape(p)}: seeds " + " ".join(links) + " (green: success)</li>")
+            out.append("</ul>")
+    for f in ("success.png", "time_to_localize.png", "planning_time.png"):
+        out.append(f"<div><img src='{f}' alt='{f}'></div>")
+    out.append("</body></html>")
+    return "\n".join(out)
 
 
 def _report_lines(stats, records, command):
