@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from m3p.sim import EpisodeOptions, run_episode
@@ -141,3 +142,13 @@ def test_bad_options_exit_2(args, expect):
     assert r.returncode == 2
     assert expect in r.stderr.strip().splitlines()[-1]
     assert "Traceback" not in r.stderr
+
+
+def test_run_starts_at_the_worlds_start_pose_unless_a_seed_or_a_pose_is_given():
+    from m3p.world import load_world
+
+    start = load_world("four-rooms").start_pose
+    plain = json.loads(_cli("run", "four-rooms", "--max-time", "0.5", "--json").stdout)
+    seeded = json.loads(_cli("run", "four-rooms", "--seed", "0", "--max-time", "0.5", "--json").stdout)
+    assert np.allclose(plain["true_start"], start, atol=1e-6)
+    assert not np.allclose(seeded["true_start"], start, atol=1e-3)

@@ -130,9 +130,11 @@ def build_parser():
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     r = sub.add_parser("run", help="run one kidnapped-robot episode")
     r.add_argument("world", help="a built-in world name (see `m3p worlds`) or a world file path")
-    r.add_argument("--seed", type=_seed, default=0, help="one seed for the whole episode (default 0)")
+    r.add_argument("--seed", type=_seed, help="one seed for the whole episode (default 0); with --seed and no "
+                                              "--true-pose the true start is drawn from free space")
     r.add_argument("--true-pose", type=_finite, nargs=3, metavar=("X", "Y", "THETA"),
-                   help="the true start pose (m, m, rad); default: drawn from free space by the seed")
+                   help="the true start pose (m, m, rad); default: the world's start_pose when no --seed is "
+                        "given, else drawn from free space by the seed")
     r.add_argument("--planner", default="m3p", choices=list(PLANNERS),
                    help="motion planner (default m3p; the others are the baselines of `m3p bench`)")
     r.add_argument("--path-planner", default="grid", choices=["grid", "rrtstar"],
@@ -299,6 +301,9 @@ def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_t
     from .world import load_world
 
     world = load_world(world_spec)
+    if true_pose is None and seed is None and world.start_pose is not None:
+        true_pose = tuple(world.start_pose)  # the world's own start, unless a seed asks for a drawn one
+    seed = 0 if seed is None else seed
     cfg = Config(tracker=TrackerConfig(weight_model=weight_model), max_time=max_time)
     if out is not None:
         _writable_dir(out)
