@@ -248,9 +248,7 @@ def _success_plot(path, records, stats):
         err = np.maximum(0.0, [rate - ci[:, 0], ci[:, 1] - rate])  # the interval holds the rate
         x = np.arange(len(ps))
         ax.bar(x, rate, yerr=err, capsize=4, color=["tab:green" if p == "m3p" else "tab:blue" for p in ps], alpha=0.8)
-        for xi, p, r in zip(x, ps, rate):
-            ax.text(xi, 2, f"n={stats[w][p]['episodes']}", ha="center", va="bottom", fontsize=7, color="white")
-        ax.set_xticks(x, ps, rotation=20, ha="right", fontsize=8)
+        ax.set_xticks(x, [f"{p}\nn={stats[w][p]['episodes']}" for p in ps], rotation=20, ha="right", fontsize=7)
         ax.set_ylim(0, 105)
         ax.set_title(f"{world_title(w)}: success (95% Wilson)", fontsize=10)
         ax.set_ylabel("% of episodes")
