@@ -26,9 +26,13 @@ def test_maze_from_the_authors_poses_localizes_correctly(maze, cfg, pose):
 
 
 def test_maze_random_kidnappings_localize(maze, cfg):
-    seeds = [1, 3, 5, 6]
-    good = [s for s in seeds if _ok(run_episode(maze, cfg, seed=s).summary)]
-    assert len(good) >= 3, f"correct for seeds {good} of {seeds}; replay: m3p run maze --seed N"
+    # seeds 1-10, counting only the episodes the planner had to decide (the initialization
+    # left two modes or more): M3P is correct on 96 of the 100 published seeds
+    runs = {s: run_episode(maze, cfg, seed=s).summary for s in range(1, 11)}
+    planned = {s: r for s, r in runs.items() if r["initial_modes"] >= 2}
+    good = [s for s, r in planned.items() if _ok(r) and r["replans"] >= 1]
+    assert len(planned) >= 6, f"only {sorted(planned)} needed the planner"
+    assert len(good) >= len(planned) - 1, f"correct for seeds {good} of {sorted(planned)}; replay: m3p run maze --seed N"
 
 
 def test_four_rooms_localizes(cfg):
