@@ -64,6 +64,13 @@ def test_default_initialization_keeps_every_room_and_the_truth(maze, cfg):
         assert e < 0.1 and h < 0.1, f"seed {seed}: nearest mode {e:.3f} m, {h:.3f} rad off"
 
 
+@pytest.mark.parametrize("heading", [1.3, 1.8])
+def test_initialization_off_the_heading_grid(maze, cfg, heading):
+    b, truth = _settle(maze, cfg, np.array([0.38, 3.1, heading]))
+    e, h = _nearest(b, truth)
+    assert e < 0.1 and h < 0.1, (e, h)
+
+
 def _toy():
     # three poses' worth of landmarks: ids 1,2,3 near the left, 1,2,4 near the right
     return world_from_dict({"bounds": [0, 0, 6, 2], "landmarks": [
