@@ -22,7 +22,7 @@ scans any more.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -117,7 +117,6 @@ class LocalizationAgent:
         self._errands = make_planner(while_localized, self.context) if while_localized else None
         streams = make_streams(seed)
         self._rng, self._errand_rng = streams.planner, streams.patrol
-        self._map_ids = np.unique(self.sensor.lm_ids)
         # init_start, init, replan, fallback, rollouts_truncated, prune, merge, inconsistent, bump,
         # kidnap_suspected, reset, localized
         self.events: list[dict] = []
@@ -227,7 +226,7 @@ class LocalizationAgent:
             raise ValueError("detections: range and bearing must be finite")
         if np.any(z[:, 0] < 0):
             raise ValueError(f"detections: range must be >= 0, got {float(z[:, 0].min())}")
-        keep = np.isin(ids, self._map_ids)
+        keep = np.isin(ids, self.tracker.map_ids)
         return Detections(ids[keep], z[keep])
 
     def _odometry(self, odometry):

@@ -121,12 +121,17 @@ def read_episodes(path: Path) -> list[dict]:
     return out
 
 
+def world_title(w: str) -> str:
+    """A world's name for titles and directories: a built-in name as it is, a file by its stem."""
+    return Path(w).stem if ("/" in w or w.endswith((".yaml", ".yml", ".json"))) else w
+
+
 def _run_dir(out: Path, world: str, planner: str, seed: int, settings: dict) -> str:
     """out/runs/<world>-<planner>-s<seed>, plus a short hash of the settings that differ from
     the defaults (so runs with and without faults keep apart)."""
     import hashlib
 
-    stem = Path(world).stem if ("/" in world or world.endswith((".yaml", ".yml", ".json"))) else world
+    stem = world_title(world)
     extra = {k: v for k, v in settings.items() if _norm(k, v) != _norm(k, DEFAULTS[k])}
     tag = "-" + hashlib.sha1(json.dumps(extra, sort_keys=True, default=list).encode()).hexdigest()[:6] if extra else ""
     return str(out / "runs" / f"{stem}-{planner}-s{seed}{tag}")
@@ -153,7 +158,7 @@ def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor:
     noise_scale; path_planner; weight_model; kidnap_at and kidnap_to) apply to every episode
     and are part of each episode's identity: one directory can hold runs with and without.
     ``keep_runs``: keep every episode's log and replay.html under out/runs/."""
-    from .sim.runner import PLANNERS
+    from .planning.registry import PLANNERS
     from .world import load_world
 
     for p in planners:

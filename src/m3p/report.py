@@ -16,7 +16,7 @@ import os
 import numpy as np
 from scipy.stats import binomtest
 
-from .bench import NO_FAULTS, read_episodes
+from .bench import NO_FAULTS, read_episodes, world_title
 
 
 def wilson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -230,11 +230,6 @@ def _order(labels):
         return (PLANNERS.index(base) if base in PLANNERS else len(PLANNERS), base, " (" in lab, lab)
 
     return sorted(labels, key=key)
-
-
-def world_title(w: str) -> str:
-    """A world's name for a title: a built-in name as it is, a file by its stem."""
-    return Path(w).stem if ("/" in w or w.endswith((".yaml", ".yml", ".json"))) else w
 
 
 def _success_plot(path, records, stats):

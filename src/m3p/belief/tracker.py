@@ -72,8 +72,7 @@ class MultiHypothesisTracker:
         if merge:
             mu, P, l, bt, mid, info.merged = merge_modes(mu, P, l, bt, self.cfg.merge_mahalanobis, mid)
         if misses is not None:  # back to mode ids, the accounts of pruned and merged-away modes closed
-            survivor = np.full(len(belief.ids), -1, dtype=np.int64)
-            survivor[np.isin(belief.ids, mid)] = belief.ids[np.isin(belief.ids, mid)]
+            survivor = np.where(np.isin(belief.ids, mid), belief.ids, -1)  # by position: its id, or closed
             misses = aux["misses"].remap(survivor, self.n_landmarks)
         return GaussianMixtureBelief(mu, P, l, bt, mid, misses), info
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..config import PlannerConfig
 from ..errors import ConfigError
-from ..models import Detections, LandmarkSensor, UnicycleModel  # noqa: F401 (Detections: the scans' type)
+from ..models import Detections, LandmarkSensor, UnicycleModel
 from ..rng import make_streams
 from ..world.loader import check_pose
 from .robot import TrueRobot

@@ -20,9 +20,14 @@ def is_correct(mean, truth) -> bool:
     return err <= CORRECT_M and herr <= CORRECT_RAD
 
 
+def near_truth(means, pose) -> np.ndarray:
+    """(M,) bool: which mode means (M, 3) lie within the correctness bounds of the true pose."""
+    means = np.asarray(means, dtype=float).reshape(-1, 3)
+    d = np.hypot(*(means[:, :2] - np.asarray(pose)[:2]).T)
+    h = np.abs(angle_diff(means[:, 2], pose[2]))
+    return (d <= CORRECT_M) & (h <= CORRECT_RAD)
+
+
 def truth_held(means, pose) -> bool:
     """Whether some mode mean (M, 3) lies within the correctness bounds of the true pose."""
-    means = np.asarray(means, dtype=float).reshape(-1, 3)
-    d = np.hypot(*(means[:, :2] - pose[:2]).T)
-    h = np.abs(angle_diff(means[:, 2], pose[2]))
-    return bool(np.any((d <= CORRECT_M) & (h <= CORRECT_RAD)))
+    return bool(near_truth(means, pose).any())

@@ -13,15 +13,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from ..agent import INITIALIZING, LocalizationAgent
 from ..belief import GaussianMixtureBelief
 from ..config import Config
-from ..planning.registry import PLANNERS  # noqa: F401 (re-exported: the planners by name)
 from .env import SimEnv
 from .log import EpisodeLog
-from .metrics import CORRECT_M, CORRECT_RAD, is_correct, pose_errors, truth_held  # noqa: F401
+from .metrics import is_correct, pose_errors, truth_held
 
 
 @dataclass

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import matplotlib
@@ -37,15 +38,6 @@ def _draw_map(ax, walls, bounds, lm_xy, lm_ids, obstacles=(), label_unique=True)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     return sc
-
-
-def _ellipse(ax, mean, cov, color, alpha=0.35, nsig=2.0):
-    vals, vecs = np.linalg.eigh(cov[:2, :2])
-    vals = np.maximum(vals, 1e-12)
-    ang = np.degrees(np.arctan2(vecs[1, 1], vecs[0, 1]))
-    e = Ellipse(mean[:2], 2 * nsig * np.sqrt(vals[1]), 2 * nsig * np.sqrt(vals[0]), angle=ang,
-                facecolor=color, edgecolor=color, alpha=alpha, lw=0.8)
-    ax.add_patch(e)
 
 
 def _pose_arrow(ax, pose, color, length=0.12, **kw):
@@ -90,17 +82,17 @@ def _replans(events):
 
 
 def _true_weights(arrays):
-    """Per step: the largest weight and the weight of the mode within 0.2 m / 0.3 rad of the truth."""
-    off, tp = arrays["mode_offsets"], arrays["true_pose"]
+    """Per step: the largest weight and that of the mode within the correctness bounds of the truth."""
+    from ..sim.metrics import near_truth
+
+    tp = arrays["true_pose"]
     wmax, wtrue = np.full(len(tp), np.nan), np.full(len(tp), np.nan)
     for k in range(len(tp)):
         means, _, w, _ = _modes_at(arrays, k)
         if len(w) == 0:
             continue
         wmax[k] = w.max()
-        d = np.hypot(*(means[:, :2] - tp[k, :2]).T)
-        h = np.abs((means[:, 2] - tp[k, 2] + np.pi) % (2 * np.pi) - np.pi)
-        ok = (d <= 0.2) & (h <= 0.3)
+        ok = near_truth(means, tp[k])
         wtrue[k] = w[ok].max() if ok.any() else 0.0
     return wmax, wtrue
 
@@ -167,8 +159,6 @@ def summary_figure(arrays, events, summary, out: Path):
               if s["localized"] else "not localized")
            + f", {s['replans']} replans, {s['collisions']} collisions")
     ax.set_title(ttl, fontsize=10)
-    import json
-
     # the episode it shows, in the file itself (the README's check that its picture is current)
     keys = ("world", "planner", "seed", "true_start", "initial_modes", "localized", "correct", "time_to_localize_s",
             "replans", "collisions")

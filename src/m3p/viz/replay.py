@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..sim.log import load_log
+from ..sim.metrics import near_truth
 from .frames import as_driven, true_pose_at
 
 MAX_MODES_DRAWN = 64  # per step, heaviest first: a prior of 10^5 modes is shown by its count
@@ -69,17 +70,14 @@ def _replans(events, steps):
     return out
 
 
-def _true_mode_weight(steps, radius=0.2, heading=0.3):
+def _true_mode_weight(steps):
     """Per step the weight of the mode within the correctness bounds of the truth (0 if none)."""
     out = []
     for s in steps:
         if not s["mu"]:
             out.append(None)
             continue
-        mu, p = np.array(s["mu"]), np.array(s["pose"])
-        d = np.hypot(*(mu[:, :2] - p[:2]).T)
-        h = np.abs((mu[:, 2] - p[2] + np.pi) % (2 * np.pi) - np.pi)
-        ok = (d <= radius) & (h <= heading)
+        ok = near_truth(s["mu"], np.array(s["pose"]))
         out.append(round(float(np.array(s["w"])[ok].max()), 4) if ok.any() else 0.0)
     return out
 
