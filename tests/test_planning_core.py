@@ -57,10 +57,10 @@ def test_replan_reasons(ctx):
     assert replan_reason(ctx, risky, b, b.ids) == "policy finished"
 
 
-def _evaluate(ctx, belief, d, c_fail, time_weight):
+def _evaluate(ctx, belief, d, c_fail, time_weight, **kw):
     paths = PathSet.from_paths([_forward(A, d)], [0.0])
     return evaluate_candidates(belief, np.array([0]), paths, ctx.controller, ctx.tracker, ctx.sensor, ctx.world,
-                               horizon_steps=ctx.horizon_steps, c_fail=c_fail, time_weight=time_weight)
+                               horizon_steps=ctx.horizon_steps, c_fail=c_fail, time_weight=time_weight, **kw)
 
 
 @pytest.mark.parametrize("weights", [(0.5, 0.5), (0.8, 0.2), (0.3, 0.7)])
@@ -91,3 +91,15 @@ def test_a_collision_under_one_hypothesis_costs_c_fail_over_its_time_weighted_by
     assert 0.2 * 1e6 / ctx.horizon_steps <= penalty <= 0.2 * 1e6
     steps_to_wall = (6.25 - B[0] - ctx.world.robot_radius) / (ctx.world.motion.max_speed * dt)
     assert penalty == pytest.approx(0.2 * 1e6 / np.ceil(steps_to_wall), rel=0.5)
+
+
+def test_the_rate_objective_is_the_gain_per_second_of_expected_duration(ctx):
+    b = _belief([0.6, 0.4])
+    near = _evaluate(ctx, b, 0.2, c_fail=0.0, time_weight=0.0, objective="rate", rate_offset=1.0)
+    far = _evaluate(ctx, b, 0.6, c_fail=0.0, time_weight=0.0, objective="rate", rate_offset=1.0)
+    for ev in (near, far):
+        assert ev.score[0] == pytest.approx(ev.gain[0] / (ev.expected_time[0] + 1.0))
+    gain_only = _evaluate(ctx, b, 0.2, c_fail=0.0, time_weight=0.0)
+    assert gain_only.score[0] == pytest.approx(near.gain[0])  # the paper's objective is the default
+    with pytest.raises(ValueError, match="objective"):
+        _evaluate(ctx, b, 0.2, c_fail=0.0, time_weight=0.0, objective="fastest")

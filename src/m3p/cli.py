@@ -195,6 +195,12 @@ def build_parser():
     rooms.add_argument("--cols", type=int, required=True, help="rooms per row (1-20)")
     rooms.add_argument("--seed", type=_seed, default=0, help="places the unique markers (default 0)")
     rooms.add_argument("--out", type=Path, required=True, help="the world file to write (.yaml or .json)")
+    rooms.add_argument("--scale", type=float, default=1.0,
+                       help="multiply every length, the sensor's range too (default 1: rooms of 1.2 m)")
+    rooms.add_argument("--map", action="store_true",
+                       help="write the walls as a ROS map_server map (OUT_map.pgm, OUT_map.yaml) with 10 cm walls "
+                            "and facing markers, and a world file that names it")
+    rooms.add_argument("--resolution", type=float, default=0.05, help="m per map cell with --map (default 0.05)")
     f = sub.add_parser("perf", help="speed benchmarks (medians), as JSON with --json")
     f.add_argument("--json", action="store_true", help="print the figures as one JSON line")
     f.add_argument("--repeats", type=int, default=3, help="repeats per figure, the median is printed (default 3)")
@@ -274,13 +280,7 @@ def _dispatch(args):
         print(json.dumps(bench_json(rep.stats)) if args.json else f"wrote {args.dir}/report.md")
         return _figure_errors(rep.figure_errors)
     if args.cmd == "world":
-        from .world.generate import rooms_world, write_world
-
-        if not (1 <= args.rows <= 20 and 1 <= args.cols <= 20):
-            raise ConfigError("--rows and --cols: must be between 1 and 20")
-        write_world(rooms_world(args.rows, args.cols, seed=args.seed), _writable_file(args.out, (".yaml", ".yml", ".json")))
-        print(f"wrote {args.out}")
-        return 0
+        return _generate_world(args)
     if args.cmd == "demo":
         return _run(world_spec="maze", seed=0, true_pose=DEMO_POSE, planner="m3p", path_planner="grid",
                     weight_model="detection", max_time=300.0, out=args.out, as_json=False,
@@ -292,6 +292,25 @@ def _dispatch(args):
                             noise_scale=args.noise_scale,
                             kidnap_at=args.kidnap_at,
                             kidnap_to=tuple(args.kidnap_to) if args.kidnap_to is not None else None))
+
+
+def _generate_world(args):
+    from .world.generate import rooms_world, write_map_world, write_world
+
+    if not (1 <= args.rows <= 20 and 1 <= args.cols <= 20):
+        raise ConfigError("--rows and --cols: must be between 1 and 20")
+    if not (0.5 <= args.scale <= 10):
+        raise ConfigError(f"--scale: must be between 0.5 and 10, got {args.scale}")
+    if not (0.005 <= args.resolution <= 0.2):
+        raise ConfigError(f"--resolution: must be between 0.005 and 0.2 m, got {args.resolution}")
+    out = _writable_file(args.out, (".yaml", ".yml") if args.map else (".yaml", ".yml", ".json"))
+    wall = 0.1 if args.map else 0.0
+    d = rooms_world(args.rows, args.cols, seed=args.seed, scale=args.scale, wall=wall)
+    if args.scale != 1.0:
+        d["sensor"] = {"max_range": round(1.61 * args.scale, 3)}
+    written = write_map_world(d, out, args.resolution, wall) if args.map else (write_world(d, out) or [out])
+    print("wrote " + ", ".join(map(str, written)))
+    return 0
 
 
 def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_time, out, as_json, animation,

@@ -56,6 +56,8 @@ class SensorConfig(_Validated):
     range_std_growth: float = 0.05  # eta_r, std grows by this per metre of range
     bearing_std: float = math.radians(1.0)  # sigma_b^theta, rad
     bearing_std_growth: float = 0.0  # eta_theta, rad per metre of range
+    # a marker with a facing (landmark yaw) is seen only within this angle of its face's normal
+    max_incidence: float = math.radians(75.0)  # rad
 
     SECTION = "sensor"
     RANGES = {
@@ -65,6 +67,7 @@ class SensorConfig(_Validated):
         "range_std_growth": dict(lo=0),
         "bearing_std": dict(lo=0, lo_open=True),
         "bearing_std_growth": dict(lo=0),
+        "max_incidence": dict(lo=0, hi=math.pi / 2, lo_open=True),
     }
 
 
@@ -257,7 +260,11 @@ class PlannerConfig(_Validated):
     lookahead: float = 0.15  # m, pure-pursuit look-ahead of the feedback controller
     heading_gain: float = 1.5  # 1/s, turn rate per rad of heading error
     collision_check_steps: int = 10  # replan when a mode is expected to collide within this
-    time_weight: float = 1e-3  # tie-break: gain minus this per expected second
+    time_weight: float = 1e-3  # tie-break: score minus this per expected second
+    # "gain": the paper's score, expected modes removed (minus c_fail / T); "rate": that gain
+    # per second of the candidate's expected duration plus rate_offset
+    objective: str = "gain"
+    rate_offset: float = 1.0  # s: the stop, the replan and the scans a decision costs besides its motion
     max_targets_per_mode: int = 2  # candidates per mode (best targets by Alg. 2 + tie-breaks)
     grid_resolution: float = 0.02  # m, clearance and line-of-sight grids
 
@@ -275,9 +282,14 @@ class PlannerConfig(_Validated):
         "heading_gain": dict(lo=0, lo_open=True),
         "collision_check_steps": dict(lo=1, integer=True),
         "time_weight": dict(lo=0),
+        "rate_offset": dict(lo=0, lo_open=True),
         "max_targets_per_mode": dict(lo=1, integer=True),
         "grid_resolution": dict(lo=0.001, hi=0.2),
     }
+
+    def _extra_checks(self):
+        if self.objective not in ("gain", "rate"):
+            raise ConfigError(f"planner.objective must be 'gain' or 'rate', got {self.objective!r}")
 
 
 @dataclass(frozen=True)

@@ -65,12 +65,13 @@ def point_segment_distance(points, segments):
     return np.linalg.norm(p - proj, axis=-1)
 
 
-def rays_cross(p0, p1, segs, end_eps=1e-9):
+def rays_cross(p0, p1, segs, end_eps=1e-9, end_tol: float = 0.0):
     """Whether each ray segment p0[n] -> p1[n] crosses any of its own segments segs[n].
 
     p0, p1: (N, 2); segs (N, K, 4) [x1, y1, x2, y2] (or broadcastable, e.g. (1, K, 4)).
-    Returns (N,) bool. Touching the far end p1 (within ``end_eps`` of the ray's length) does not
-    count, so a landmark mounted on a wall face is not hidden by that very wall.
+    Returns (N,) bool. Touching the far end p1 (within ``end_eps`` of the ray's length, or
+    within ``end_tol`` metres) does not count, so a landmark mounted on a wall face is not
+    hidden by that very wall.
     """
     p0 = np.asarray(p0, dtype=float)
     p1 = np.asarray(p1, dtype=float)
@@ -86,7 +87,8 @@ def rays_cross(p0, p1, segs, end_eps=1e-9):
     denom = np.where(parallel, 1.0, denom)
     t = (qp[..., 0] * sv[..., 1] - qp[..., 1] * sv[..., 0]) / denom
     u = (qp[..., 0] * r[..., 1] - qp[..., 1] * r[..., 0]) / denom
-    hit = (~parallel) & (t >= 0.0) & (t < 1.0 - end_eps) & (u >= 0.0) & (u <= 1.0)
+    eps = end_eps if end_tol <= 0 else np.maximum(end_eps, end_tol / np.maximum(np.hypot(r[..., 0], r[..., 1]), 1e-12))
+    hit = (~parallel) & (t >= 0.0) & (t < 1.0 - eps) & (u >= 0.0) & (u <= 1.0)
     return hit.any(axis=1)
 
 

@@ -146,10 +146,10 @@ class MultiHypothesisTracker:
         flat = np.flatnonzero(alive.ravel())
         fm = means.reshape(B * M, 3)
         fP = covs.reshape(B * M, 3, 3)
-        # widen the predicted region by 3 sigma of the least certain heading (capped): a landmark
-        # just outside a mode's field of view may well be inside the robot's
-        th_std = float(np.sqrt(fP[flat, 2, 2].max())) if len(flat) else 0.0
-        bmargin = cfg.edge_bearing + min(3.0 * th_std, np.radians(15.0))
+        # widen each mode's predicted region by 3 sigma of its heading (capped): a landmark just
+        # outside a mode's field of view may well be inside the robot's
+        th_std = np.sqrt(fP[flat, 2, 2])
+        bmargin = cfg.edge_bearing + np.minimum(3.0 * th_std, np.radians(15.0))
         pos_std = np.sqrt(np.maximum(fP[flat, 0, 0], fP[flat, 1, 1]))
         shift = np.clip(2.0 * pos_std, cfg.edge_occlusion, 0.1)
         pi, pl, zhat, clear = self.sensor.visible_soft(fm[flat], cfg.edge_range, bmargin, shift)

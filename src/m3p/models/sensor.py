@@ -50,6 +50,11 @@ class LandmarkSensor:
         self.noise_scale = float(noise_scale)
         self.lm_xy = np.asarray(world.landmark_xy, dtype=float)
         self.lm_ids = np.asarray(world.landmark_ids, dtype=np.int64)
+        yaw = np.asarray(world.landmark_yaw, dtype=float)
+        self._facing = np.isfinite(yaw)  # markers seen only from in front
+        self._normal = np.column_stack([np.cos(np.nan_to_num(yaw)), np.sin(np.nan_to_num(yaw))])
+        self._cos_incidence = float(np.cos(self.cfg.max_incidence))
+        self._tol = float(getattr(world, "occlusion_tolerance", 0.0))
         self._build_occluder_index()
 
     def with_noise_scale(self, k: float):
@@ -106,7 +111,7 @@ class LandmarkSensor:
         L = len(self.lm_xy)
         t = np.empty((L, len(phi)))
         for l in range(L):  # one-off precompute, vectorised over rays and edges
-            t[l] = _ray_cast(self.lm_xy[l], dirs, self._segs[self._occ_idx[l]], self._reach)
+            t[l] = _ray_cast(self.lm_xy[l], dirs, self._segs[self._occ_idx[l]], self._reach, self._tol)
         a, c, b = t[:, 0:-1:2], t[:, 1::2], t[:, 2::2]
         tmin = np.minimum(np.minimum(a, b), c).astype(np.float32)
         tmax = np.maximum(np.maximum(a, b), c).astype(np.float32)
@@ -199,7 +204,8 @@ class LandmarkSensor:
         return n, l, z
 
     def visible_soft(self, poses, range_margin: float, bearing_margin: float, shift):
-        """As :meth:`visible` with a soft occlusion edge for uncertain poses: each pair is also
+        """As :meth:`visible` with a soft occlusion edge for uncertain poses (``bearing_margin``
+        a scalar or one per pose): each pair is also
         tested from the pose moved sideways (across the line of sight) by +-shift[n] metres.
         Returns (pose_idx, lm_idx, z, clear) with clear = 0.5 (seen from the pose) + 0.25 per
         shifted point it is seen from; pairs seen from none are left out."""
@@ -209,7 +215,7 @@ class LandmarkSensor:
         poses = np.atleast_2d(np.asarray(poses, dtype=float))
         out_n, out_l, out_z, out_c = [], [], [], []
         rmax = self.cfg.max_range + range_margin
-        fov = self.cfg.half_fov + bearing_margin
+        fov = self.cfg.half_fov + np.broadcast_to(np.asarray(bearing_margin, dtype=float), (len(poses),))
         if len(self.lm_xy) == 0:
             e = np.zeros(0, dtype=np.int64)
             return e, e.copy(), np.zeros((0, 2)), np.zeros(0)
@@ -217,7 +223,9 @@ class LandmarkSensor:
             p = poses[s:s + chunk]
             n, l, dx, dy, r2 = self._in_range(p, rmax)
             b = wrap_angle(np.arctan2(dy, dx) - p[n, 2])
-            keep = np.abs(b) <= fov
+            keep = np.abs(b) <= fov[s + n]
+            if self._facing.any():
+                keep &= self._faces(l, dx, dy, r2)
             n, l, b = n[keep], l[keep], b[keep]
             r = np.sqrt(r2[keep])
             clear = 0.5 * ~self._occluded(p[n, :2], l)
@@ -232,6 +240,12 @@ class LandmarkSensor:
             out_z.append(np.stack([r[ok], b[ok]], axis=-1))
             out_c.append(clear[ok])
         return np.concatenate(out_n), np.concatenate(out_l), np.concatenate(out_z), np.concatenate(out_c)
+
+    def _faces(self, l, dx, dy, r2):
+        """(P,) whether each pair's marker faces the pose: no facing, or the pose within
+        max_incidence of its normal (dx, dy: marker minus pose)."""
+        cos_in = -(dx * self._normal[l, 0] + dy * self._normal[l, 1]) / np.sqrt(np.maximum(r2, 1e-18))
+        return ~self._facing[l] | (cos_in >= self._cos_incidence)
 
     def _in_range(self, p, rmax):
         """(pose, landmark) pairs within rmax, ordered by pose then landmark, with the offsets
@@ -278,7 +292,7 @@ class LandmarkSensor:
         return out
 
     def _occluded_exact(self, p0, lm_idx):
-        return rays_cross(p0, self.lm_xy[lm_idx], self._segs[self._occ_idx[lm_idx]])
+        return rays_cross(p0, self.lm_xy[lm_idx], self._segs[self._occ_idx[lm_idx]], end_tol=self._tol)
 
     def observe(self, pose) -> Detections:
         """Noise-free scan from one pose (the most likely observation)."""
@@ -351,10 +365,10 @@ def _range_max(v, lo, hi):
     return out
 
 
-def _ray_cast(origin, dirs, segs, reach):
+def _ray_cast(origin, dirs, segs, reach, tol: float = 0.0):
     """Free distance (R,) from origin along unit directions dirs (R, 2) to the first segment of
-    segs (K, 4), capped at reach. Hits within 1e-9 m of the origin (a landmark on a wall) do not
-    count."""
+    segs (K, 4), capped at reach. Hits within max(tol, 1e-9) m of the origin (a landmark on a
+    wall) do not count."""
     q = segs[None, :, 0:2] - origin[None, None, :]
     sv = segs[None, :, 2:4] - segs[None, :, 0:2]
     r = dirs[:, None, :]
@@ -363,6 +377,6 @@ def _ray_cast(origin, dirs, segs, reach):
     denom = np.where(parallel, 1.0, denom)
     t = (q[..., 0] * sv[..., 1] - q[..., 1] * sv[..., 0]) / denom
     u = (q[..., 0] * r[..., 1] - q[..., 1] * r[..., 0]) / denom
-    hit = (~parallel) & (t > 1e-9) & (u >= 0.0) & (u <= 1.0)
+    hit = (~parallel) & (t > max(tol, 1e-9)) & (u >= 0.0) & (u <= 1.0)
     t = np.where(hit, t, np.inf).min(axis=1)
     return np.minimum(t, reach)

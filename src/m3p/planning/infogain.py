@@ -40,10 +40,15 @@ def weight_entropy(w):
 
 def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, world, *,
                         horizon_steps: int, c_fail: float, time_weight: float,
+                        objective: str = "gain", rate_offset: float = 1.0,
                         wall_cap: float | None = None) -> Evaluation:
     """cand_modes (C,) mode index of each candidate; paths a PathSet with C rows. The rollouts
     stop at ``horizon_steps`` (so runs repeat); ``wall_cap`` (s) is a safety cap only: past it
-    the rollouts end where they are and are scored as they stand (reported in ``truncated``)."""
+    the rollouts end where they are and are scored as they stand (reported in ``truncated``).
+
+    ``objective`` "gain" is the paper's: expected modes removed minus c_fail / T, minus
+    ``time_weight`` per expected second. "rate" divides the same expected gain by the expected
+    duration plus ``rate_offset`` s (modes removed per second), then subtracts the time term."""
     t_start = time.perf_counter()
     truncated = 0
     M = len(belief)
@@ -100,8 +105,16 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     penalty = np.where(collided_at > 0, c_fail / np.maximum(collided_at, 1), 0.0).reshape(C, M)
     gain = removed @ w
     exp_time = (steps_used.reshape(C, M) * dt) @ w
-    score = (removed - penalty) @ w - time_weight * exp_time
+    score = _score((removed - penalty) @ w, exp_time, objective, rate_offset) - time_weight * exp_time
     coll = (collided_at.reshape(C, M) > 0) @ w
     ent = weight_entropy(np.where(alive, np.exp(log_w), 0.0)).reshape(C, M)
     return Evaluation(score=score, gain=gain, collision_prob=coll, expected_time=exp_time,
                       removed=removed, steps=t, final_entropy=ent, truncated=truncated)
+
+
+def _score(expected_gain, expected_time, objective: str, rate_offset: float):
+    if objective == "gain":
+        return expected_gain
+    if objective == "rate":
+        return expected_gain / (expected_time + rate_offset)
+    raise ValueError(f"objective must be 'gain' or 'rate', got {objective!r}")

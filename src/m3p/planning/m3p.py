@@ -106,7 +106,8 @@ class M3PPlanner(SafePlanner):
         paths = PathSet.from_paths([c.path for c in cands], [c.target[2] for c in cands])
         ev = evaluate_candidates(belief, np.array([c.mode for c in cands]), paths, ctx.controller, ctx.tracker,
                                  ctx.sensor, ctx.world, horizon_steps=ctx.horizon_steps, c_fail=cfg.c_fail,
-                                 time_weight=cfg.time_weight, wall_cap=cfg.rollout_wall_cap)
+                                 time_weight=cfg.time_weight, objective=cfg.objective,
+                                 rate_offset=cfg.rate_offset, wall_cap=cfg.rollout_wall_cap)
         best = int(np.argmax(ev.score))  # every candidate is evaluated at every replan
         for k, c in enumerate(cands):
             c.score, c.gain = float(ev.score[k]), float(ev.gain[k])

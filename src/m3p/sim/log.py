@@ -79,7 +79,8 @@ class EpisodeLog:
             mode_ids=cat(self.mode_ids, ()).astype(np.int64), means=cat(self.means, (3,)),
             covs=cat(self.covs, (3, 3)), log_weights=cat(self.logw, ()), beta=cat(self.beta, ()),
             mode_count=np.array(self.mode_count, dtype=np.int64),
-            landmark_xy=world.landmark_xy, landmark_ids=world.landmark_ids, walls=world.walls,
+            landmark_xy=world.landmark_xy, landmark_ids=world.landmark_ids, landmark_yaw=world.landmark_yaw,
+            walls=np.concatenate([world.walls.reshape(-1, 4), world.map_walls]),
             bounds=world.bounds)
 
 

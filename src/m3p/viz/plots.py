@@ -13,11 +13,25 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Ellipse  # noqa: E402
 
 
-def _draw_map(ax, walls, bounds, lm_xy, lm_ids, obstacles=(), label_unique=True):
-    for w in walls:
-        ax.plot([w[0], w[2]], [w[1], w[3]], color="0.15", lw=1.2, solid_capstyle="butt")
+def _draw_map(ax, walls, bounds, lm_xy, lm_ids, obstacles=(), label_unique=True, lm_yaw=None, occupancy=None):
+    from matplotlib.collections import LineCollection
+
+    if occupancy is not None:  # the map's occupied cells, as the robot's map shows them
+        H, W = occupancy.shape
+        o = occupancy.origin
+        from matplotlib.transforms import Affine2D
+
+        im = ax.imshow(occupancy.occupied, cmap="Greys", vmin=0, vmax=2.5, origin="lower", interpolation="nearest",
+                       extent=(0, W * occupancy.resolution, 0, H * occupancy.resolution), zorder=0)
+        im.set_transform(Affine2D().rotate(o[2]).translate(o[0], o[1]) + ax.transData)
+    walls = np.asarray(walls, dtype=float).reshape(-1, 4)
+    ax.add_collection(LineCollection(walls.reshape(-1, 2, 2), colors="0.15", linewidths=1.2, capstyle="butt"))
     for p in obstacles:
         ax.fill(p[:, 0], p[:, 1], color="0.3")
+    if lm_yaw is not None and np.isfinite(lm_yaw).any():  # a tick where each facing marker looks
+        f = np.isfinite(lm_yaw)
+        tip = lm_xy[f] + 0.1 * np.column_stack([np.cos(lm_yaw[f]), np.sin(lm_yaw[f])])
+        ax.add_collection(LineCollection(np.stack([lm_xy[f], tip], axis=1), colors="0.45", linewidths=0.8, zorder=2))
     if len(lm_ids):
         ids, inv, counts = np.unique(lm_ids, return_inverse=True, return_counts=True)
         mult = counts[inv]
@@ -47,7 +61,8 @@ def _pose_arrow(ax, pose, color, length=0.12, **kw):
 
 def draw_world(world, out: Path, title: str | None = None):
     fig, ax = plt.subplots(figsize=(7, 7 * (world.bounds[3] - world.bounds[1]) / (world.bounds[2] - world.bounds[0]) + 0.6))
-    sc = _draw_map(ax, world.walls, world.bounds, world.landmark_xy, world.landmark_ids, world.obstacles)
+    sc = _draw_map(ax, world.walls, world.bounds, world.landmark_xy, world.landmark_ids, world.obstacles,
+                   lm_yaw=world.landmark_yaw, occupancy=world.occupancy)
     if sc is not None:
         cb = fig.colorbar(sc, ax=ax, shrink=0.7)
         cb.set_label("how many landmarks share the id")
@@ -109,7 +124,7 @@ def summary_figure(arrays, events, summary, out: Path):
 
     b = arrays["bounds"]
     fig, ax = plt.subplots(figsize=(10, 8.2 * (b[3] - b[1]) / (b[2] - b[0]) + 1.6), layout="constrained")
-    sc = _draw_map(ax, arrays["walls"], b, arrays["landmark_xy"], arrays["landmark_ids"])
+    sc = _draw_map(ax, arrays["walls"], b, arrays["landmark_xy"], arrays["landmark_ids"], lm_yaw=arrays.get("landmark_yaw"))
     t_steps, tp = arrays["t"], arrays["true_pose"]
     replans = _replans(events)
     cmap = plt.get_cmap("plasma")

@@ -16,10 +16,11 @@ import yaml
 from ..config import MotionConfig, SensorConfig
 from ..errors import ConfigError, WorldError
 from ..geometry import polygon_edges, segments_intersect_proper
+from .files import read_text_file
+from .occupancy import load_map
 from .world import World
 
-MAX_FILE_BYTES = 20 * 1024 * 1024
-TOP_KEYS = {"name", "bounds", "walls", "obstacles", "landmarks", "robot", "sensor", "motion", "start_pose"}
+TOP_KEYS = {"name", "map", "bounds", "walls", "obstacles", "landmarks", "robot", "sensor", "motion", "start_pose"}
 SENSOR_KEYS = {  # file key -> (config field, degrees?)
     "max_range": ("max_range", False),
     "half_fov_deg": ("half_fov", True),
@@ -27,6 +28,7 @@ SENSOR_KEYS = {  # file key -> (config field, degrees?)
     "range_std_growth": ("range_std_growth", False),
     "bearing_std_deg": ("bearing_std", True),
     "bearing_std_growth_deg": ("bearing_std_growth", True),
+    "max_incidence_deg": ("max_incidence", True),
 }
 MOTION_KEYS = {k: (k, False) for k in (
     "dt", "max_speed", "max_turn_rate", "speed_std", "speed_std_growth", "turn_rate_std", "turn_rate_std_growth")}
@@ -53,16 +55,8 @@ def load_world(spec: str | Path) -> World:
     label = str(path)
     if not path.exists():
         raise WorldError(f"{label}: no such file, and not a built-in world (built-ins: {', '.join(BUILTIN)})")
-    if not path.is_file():
-        raise WorldError(f"{label}: not a regular file")
-    size = path.stat().st_size
-    if size > MAX_FILE_BYTES:
-        raise WorldError(f"{label}: file is {size} bytes, larger than the {MAX_FILE_BYTES} allowed")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (UnicodeDecodeError, OSError) as e:
-        raise WorldError(f"{label}: cannot read as UTF-8 text ({type(e).__name__})") from None
-    return world_from_dict(_parse(text, label), source=label, default_name=path.stem)
+    text = read_text_file(path, label)
+    return world_from_dict(_parse(text, label), source=label, default_name=path.stem, base_dir=path.parent)
 
 
 def _parse(text: str, label: str):
@@ -133,22 +127,25 @@ def _section(label, name, data, keys, cls):
         raise WorldError(f"{label}: {msg}") from None
 
 
-def world_from_dict(data: dict, source: str = "<memory>", default_name: str = "world") -> World:
-    """Validate a parsed world mapping and build the World."""
+def world_from_dict(data: dict, source: str = "<memory>", default_name: str = "world",
+                    base_dir: Path | None = None) -> World:
+    """Validate a parsed world mapping and build the World. ``base_dir``: where a ``map:``
+    path is relative to (the world file's folder)."""
     label = source
     if not isinstance(data, dict):
         raise WorldError(f"{label}: top level must be a mapping, got {type(data).__name__}")
     for k in data:
         if k not in TOP_KEYS:
             raise WorldError(f"{label}: {k!s} is not a known key (known: {', '.join(sorted(TOP_KEYS))})")
+    occupancy = _occupancy(label, data.get("map"), base_dir)
     for k in ("bounds", "landmarks"):
-        if k not in data:
+        if k not in data and not (k == "bounds" and occupancy is not None):
             raise WorldError(f"{label}: {k} is required")
     name = data.get("name", default_name)
     if not isinstance(name, str) or not name or len(name) > 200:
         raise WorldError(f"{label}: name must be a non-empty string, got {_short(name)}")
 
-    b = _numlist(label, "bounds", data["bounds"], 4)
+    b = _numlist(label, "bounds", data["bounds"], 4) if "bounds" in data else [float(v) for v in occupancy.extent()]
     if not (b[0] < b[2] and b[1] < b[3]):
         raise WorldError(f"{label}: bounds must be [xmin, ymin, xmax, ymax] with xmin < xmax and ymin < ymax, got {b}")
     bounds = np.array(b)
@@ -185,9 +182,9 @@ def world_from_dict(data: dict, source: str = "<memory>", default_name: str = "w
     lms = data["landmarks"]
     if not isinstance(lms, list):
         raise WorldError(f"{label}: landmarks must be a list of {{id, x, y}}, got {_short(lms)}")
-    ids, xy = [], []
+    ids, xy, yaw = [], [], []
     for i, lm in enumerate(lms):
-        _mapping(label, f"landmarks[{i}]", lm, {"id", "x", "y"})
+        _mapping(label, f"landmarks[{i}]", lm, {"id", "x", "y", "yaw"})
         for k in ("id", "x", "y"):
             if k not in lm:
                 raise WorldError(f"{label}: landmarks[{i}].{k} is required")
@@ -200,6 +197,7 @@ def world_from_dict(data: dict, source: str = "<memory>", default_name: str = "w
             raise WorldError(f"{label}: landmarks[{i}] at ({x}, {y}) is outside the bounds {b}")
         ids.append(lid)
         xy.append((x, y))
+        yaw.append(_num(label, f"landmarks[{i}].yaw", lm["yaw"]) if lm.get("yaw") is not None else math.nan)
     ids = np.array(ids, dtype=np.int64)
     xy = np.array(xy, dtype=float).reshape(-1, 2)
     if len(xy) > 1:
@@ -220,12 +218,29 @@ def world_from_dict(data: dict, source: str = "<memory>", default_name: str = "w
 
     world = World(bounds=bounds, walls=walls, obstacles=tuple(obstacles), landmark_ids=ids,
                   landmark_xy=xy, robot_radius=radius, sensor=sensor, motion=motion,
-                  name=name, source=source)
+                  name=name, source=source, occupancy=occupancy,
+                  landmark_yaw=np.array(yaw, dtype=float))
     if data.get("start_pose") is not None:
         sp = np.array(_numlist(label, "start_pose", data["start_pose"], 3))
         check_pose(world, sp, f"{label}: start_pose")
         object.__setattr__(world, "start_pose", sp)
     return world
+
+
+def _occupancy(label, spec, base_dir):
+    """The world file's ``map:`` (a map_server YAML path, relative to the world file)."""
+    if spec is None:
+        return None
+    if not isinstance(spec, str) or not spec:
+        raise WorldError(f"{label}: map must be the path of a map_server YAML file, got {_short(spec)}")
+    path = Path(spec)
+    if not path.is_absolute():
+        if base_dir is None:
+            raise WorldError(f"{label}: map {spec!r} is relative, but this world has no folder to resolve it in")
+        path = Path(base_dir) / path
+    if not path.exists():
+        raise WorldError(f"{label}: map {path} does not exist")
+    return load_map(path, f"{label}: map")
 
 
 def check_pose(world: World, pose, what: str):

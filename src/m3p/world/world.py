@@ -10,6 +10,7 @@ import numpy as np
 
 from ..config import MotionConfig, SensorConfig
 from ..geometry import point_segment_distance, points_in_polygon, polygon_edges
+from .occupancy import OccupancyGrid
 
 
 @dataclass(frozen=True, eq=False)
@@ -21,6 +22,9 @@ class World:
     walls: (K, 4) thin wall segments [x1, y1, x2, y2].
     obstacles: tuple of (P, 2) solid polygons.
     landmark_ids: (L,) int appearance signatures (may repeat); landmark_xy: (L, 2).
+    landmark_yaw: (L,) direction each marker's face points (rad), NaN for a marker seen from
+        every side (sensor.max_incidence bounds the angle it is seen at).
+    occupancy: an OccupancyGrid (a ROS map) whose occupied cells block motion and sight, or None.
     """
 
     bounds: np.ndarray
@@ -34,16 +38,28 @@ class World:
     start_pose: np.ndarray | None = None
     name: str = "world"
     source: str = "<memory>"
+    occupancy: OccupancyGrid | None = None
+    landmark_yaw: np.ndarray | None = None
 
     def __post_init__(self):
+        if self.landmark_yaw is None:
+            object.__setattr__(self, "landmark_yaw", np.full(len(self.landmark_ids), np.nan))
         edges = [np.asarray(self.walls, dtype=float).reshape(-1, 4)]
         edges += [polygon_edges(p) for p in self.obstacles]
-        object.__setattr__(self, "occluders", np.concatenate(edges, axis=0))
         b = self.bounds
         box = np.array([[b[0], b[1], b[2], b[1]], [b[2], b[1], b[2], b[3]],
                         [b[2], b[3], b[0], b[3]], [b[0], b[3], b[0], b[1]]], dtype=float)
-        object.__setattr__(self, "colliders", np.concatenate([self.occluders, box], axis=0))
+        object.__setattr__(self, "colliders", np.concatenate(edges + [box], axis=0))  # the map's cells aside
+        map_walls = self.occupancy.boundary_segments() if self.occupancy is not None else np.zeros((0, 4))
+        object.__setattr__(self, "map_walls", map_walls)
+        object.__setattr__(self, "occluders", np.concatenate(edges + [map_walls], axis=0))
         object.__setattr__(self, "_grid_cache", {})
+
+    @property
+    def occlusion_tolerance(self) -> float:
+        """m: a wall this close to a marker, on the ray's marker end, does not hide it. A
+        surveyed marker on a map's wall may sit up to a cell inside the wall's pixels."""
+        return 1.5 * self.occupancy.resolution if self.occupancy is not None else 0.0
 
     # ----------------------------------------------------------------- identity
     def content_hash(self) -> str:
@@ -54,6 +70,10 @@ class World:
             h.update(str(a.dtype).encode() + str(a.shape).encode() + a.tobytes())
         for p in self.obstacles:
             h.update(np.ascontiguousarray(p, dtype=float).tobytes())
+        if np.isfinite(self.landmark_yaw).any():
+            h.update(np.ascontiguousarray(self.landmark_yaw).tobytes())
+        if self.occupancy is not None:
+            h.update(self.occupancy.content_bytes())
         h.update(json.dumps([self.robot_radius, repr(self.sensor), repr(self.motion)]).encode())
         return h.hexdigest()[:16]
 
@@ -72,7 +92,10 @@ class World:
         outside = (pts[:, 0] < b[0]) | (pts[:, 0] > b[2]) | (pts[:, 1] < b[1]) | (pts[:, 1] > b[3])
         for poly in self.obstacles:
             outside |= points_in_polygon(pts, poly)
-        return np.where(outside, -d, d)
+        d = np.where(outside, -d, d)
+        if self.occupancy is not None:
+            d = np.minimum(d, self.occupancy.signed_distance(pts))
+        return d
 
     def in_collision(self, points, margin: float = 0.0) -> np.ndarray:
         """(N,) True where a robot disc of radius ``robot_radius + margin`` touches anything."""
