@@ -154,6 +154,20 @@ def build_parser():
     r.add_argument("--out", type=Path, help="directory for summary.json, the log and the figures")
     r.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     r.add_argument("--no-animation", action="store_true", help="skip episode.gif")
+    r.add_argument("--bag", type=Path, metavar="FILE.mcap",
+                   help="also record the episode as a ROS 2 bag: /odom, /landmarks, /ground_truth, /m3p/pose, "
+                        "/m3p/modes, /m3p/cmd_vel (needs m3p[ros])")
+    rb = sub.add_parser("replay", help="replay a recorded ROS 2 bag (odometry, detections) through the agent")
+    rb.add_argument("bag", type=Path, help="a ROS 2 bag: a folder (sqlite3 or MCAP) or an .mcap file")
+    rb.add_argument("--world", required=True, help="the world (map and markers) the robot was in")
+    rb.add_argument("--out", type=Path, default=Path("runs/replay"),
+                    help="writes m3p.mcap, summary.json, the log and replay.html here (default runs/replay)")
+    rb.add_argument("--odom-topic", default="/odom", help="nav_msgs/msg/Odometry topic (default /odom)")
+    rb.add_argument("--detections-topic", default="/landmarks",
+                    help="vision_msgs/msg/Detection3DArray topic (default /landmarks)")
+    rb.add_argument("--planner", default="m3p", choices=list(PLANNERS), help="whose commands to publish (default m3p)")
+    rb.add_argument("--seed", type=_seed, default=0, help="the planner's seed (default 0)")
+    rb.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     d = sub.add_parser("demo", help="the maze from the authors' kidnapped pose; figures in runs/demo")
     d.add_argument("--out", type=Path, default=Path("runs/demo"), help="output directory (default runs/demo)")
     d.add_argument("--no-animation", action="store_true", help="skip episode.gif")
@@ -225,6 +239,8 @@ def main(argv=None):
 def _dispatch(args):
     from .world import builtin_worlds, load_world
 
+    if args.cmd == "replay":
+        return _replay(args)
     if args.cmd == "view":
         from .viz.replay import write_replay
 
@@ -291,7 +307,8 @@ def _dispatch(args):
                 faults=dict(p_miss=args.p_miss, false_positive_rate=args.false_positive_rate,
                             noise_scale=args.noise_scale,
                             kidnap_at=args.kidnap_at,
-                            kidnap_to=tuple(args.kidnap_to) if args.kidnap_to is not None else None))
+                            kidnap_to=tuple(args.kidnap_to) if args.kidnap_to is not None else None),
+                bag=_writable_file(args.bag, (".mcap",), "--bag") if args.bag is not None else None)
 
 
 def _generate_world(args):
@@ -313,8 +330,34 @@ def _generate_world(args):
     return 0
 
 
+def _replay(args):
+    from .ros2.replay import replay_bag
+    from .viz.replay import write_replay
+    from .world import load_world
+
+    world = load_world(args.world)
+    _writable_dir(args.out)
+    say = (lambda s: print(s, file=sys.stderr, flush=True))
+    s = replay_bag(world, args.bag, args.out, planner=args.planner, seed=args.seed, odom_topic=args.odom_topic,
+                   detections_topic=args.detections_topic, say=say)
+    errors = []
+    try:
+        write_replay(args.out)
+    except Exception as e:  # the replay's files are kept
+        errors.append(f"replay.html not written: {type(e).__name__}: {e}")
+    if args.json:
+        print(json.dumps(s))
+    else:
+        print(json.dumps(s, indent=2))
+        print(f"wrote {args.out}/m3p.mcap, summary.json, log.npz, events.jsonl, replay.html")
+        where = f" at {s['pose']}" if s["pose"] else ""
+        print(f"localized after {s['time_to_localize_s']} s{where}" if s["localized"] else
+              f"not localized: {s['modes_over_time'][-1][1]} modes left after {s['duration_s']} s")
+    return _figure_errors(errors)
+
+
 def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_time, out, as_json, animation,
-         faults=None):
+         faults=None, bag=None):
     from .config import Config, TrackerConfig
     from .sim import EpisodeOptions, run_episode
     from .world import load_world
@@ -347,6 +390,15 @@ def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_t
         errors = write_run_figures(out, animation=animation, progress=frames_done if bar else None)
         if bar:
             bar.close()
+    if bag is not None:
+        from .ros2.replay import write_episode_bag
+
+        try:
+            write_episode_bag(ep.log.arrays(world), bag)
+        except M3PError:
+            raise
+        except Exception as e:  # the episode's files are kept
+            errors.append(f"{bag.name} not written: {type(e).__name__}: {e}")
     if as_json:
         print(json.dumps(ep.summary))
     else:

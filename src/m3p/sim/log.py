@@ -67,12 +67,16 @@ class EpisodeLog:
             self._fh = None
 
     def save(self, path: Path, world):
+        np.savez_compressed(path, **self.arrays(world))
+
+    def arrays(self, world) -> dict:
+        """The log as the arrays log.npz holds (load_log returns the same)."""
         def offs(n):
             return np.concatenate([[0], np.cumsum(n)]).astype(np.int64)
 
         cat = lambda xs, shape: np.concatenate(xs) if xs else np.zeros((0,) + shape)
-        np.savez_compressed(
-            path, t=np.array(self.t), true_pose=np.array(self.true_pose).reshape(-1, 3),
+        return dict(
+            t=np.array(self.t), true_pose=np.array(self.true_pose).reshape(-1, 3),
             u=np.array(self.u).reshape(-1, 2), collided=np.array(self.collided, dtype=bool),
             det_offsets=offs(self.det_n), det_ids=cat(self.det_ids, ()).astype(np.int64),
             det_z=cat(self.det_z, (2,)), mode_offsets=offs(self.mode_n),

@@ -1,0 +1,119 @@
+"""ROS 2 messages <-> m3p: the one place that knows their fields (REP-103/105 frames).
+
+Read (duck-typed: rosbags' messages and rclpy's have the same fields):
+- ``nav_msgs/msg/Odometry``: header stamp, ``twist.twist.linear.x`` (v) and ``angular.z`` (omega);
+- ``vision_msgs/msg/Detection3DArray``: per detection, each result's class id (Humble and later:
+  ``hypothesis.class_id``; earlier: ``id``) is the landmark id as a string, and
+  ``pose.pose.position`` (x forward, y left, in the robot frame) the marker.
+Written (``make(typename, **fields)`` builds a message of the caller's library):
+``/m3p/pose`` PoseWithCovarianceStamped, ``/m3p/modes`` PoseArray, ``/m3p/cmd_vel`` Twist,
+``/ground_truth`` Odometry, ``/odom`` Odometry and ``/landmarks`` Detection3DArray.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..agent import Detection
+
+ODOMETRY = "nav_msgs/msg/Odometry"
+DETECTIONS = "vision_msgs/msg/Detection3DArray"
+POSE = "geometry_msgs/msg/PoseWithCovarianceStamped"
+POSES = "geometry_msgs/msg/PoseArray"
+TWIST = "geometry_msgs/msg/Twist"
+
+
+def stamp_seconds(header) -> float:
+    return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
+
+
+def odometry_of(msg):
+    """(stamp s, v m/s, omega rad/s) of an Odometry message."""
+    tw = msg.twist.twist
+    return stamp_seconds(msg.header), float(tw.linear.x), float(tw.angular.z)
+
+
+def detections_of(msg):
+    """(stamp s, [Detection], skipped): each detection's first result; a class id that is not
+    an integer is skipped and counted."""
+    out, skipped = [], 0
+    for d in msg.detections:
+        if not len(d.results):
+            skipped += 1
+            continue
+        r = d.results[0]
+        cid = r.hypothesis.class_id if hasattr(r, "hypothesis") else r.id
+        try:
+            lid = int(str(cid).strip())
+        except ValueError:
+            skipped += 1
+            continue
+        p = r.pose.pose.position
+        x, y = float(p.x), float(p.y)
+        if not (math.isfinite(x) and math.isfinite(y)) or lid < 0:
+            skipped += 1
+            continue
+        out.append(Detection(lid, math.hypot(x, y), math.atan2(y, x)))
+    return stamp_seconds(msg.header), out, skipped
+
+
+# ---------------------------------------------------------------- building messages
+def _stamp(make, t: float):
+    ns = int(round(t * 1e9))
+    return make("builtin_interfaces/msg/Time", sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def header(make, t: float, frame: str):
+    return make("std_msgs/msg/Header", stamp=_stamp(make, t), frame_id=frame)
+
+
+def _pose(make, x, y, theta, z=0.0):
+    return make("geometry_msgs/msg/Pose", position=make("geometry_msgs/msg/Point", x=float(x), y=float(y), z=float(z)),
+                orientation=make("geometry_msgs/msg/Quaternion", x=0.0, y=0.0, z=math.sin(theta / 2), w=math.cos(theta / 2)))
+
+
+def _cov6(cov3):
+    """A (3, 3) covariance of (x, y, theta) in ROS's row-major 6x6 (x, y, z, roll, pitch, yaw)."""
+    c = np.zeros((6, 6))
+    k = [0, 1, 5]
+    c[np.ix_(k, k)] = cov3
+    return c.ravel()
+
+
+def pose_msg(make, t, est, frame="map"):
+    """PoseWithCovarianceStamped of an Estimate (the heaviest mode)."""
+    pwc = make("geometry_msgs/msg/PoseWithCovariance", pose=_pose(make, est.x, est.y, est.theta), covariance=_cov6(est.cov))
+    return make(POSE, header=header(make, t, frame), pose=pwc)
+
+
+def modes_msg(make, t, estimates, frame="map"):
+    return make(POSES, header=header(make, t, frame), poses=[_pose(make, e.x, e.y, e.theta) for e in estimates])
+
+
+def twist_msg(make, v, omega):
+    vec = lambda x=0.0, z=0.0: make("geometry_msgs/msg/Vector3", x=float(x), y=0.0, z=float(z))  # noqa: E731
+    return make(TWIST, linear=vec(x=v), angular=vec(z=omega))
+
+
+def odometry_msg(make, t, pose, v, omega, frame="odom", child="base_link", cov=None):
+    c = _cov6(np.zeros((3, 3)) if cov is None else cov)
+    return make(ODOMETRY, header=header(make, t, frame), child_frame_id=child,
+                pose=make("geometry_msgs/msg/PoseWithCovariance", pose=_pose(make, *pose), covariance=c),
+                twist=make("geometry_msgs/msg/TwistWithCovariance", twist=twist_msg(make, v, omega),
+                           covariance=np.zeros(36)))
+
+
+def detections_msg(make, t, ids, z, frame="base_link"):
+    """Detection3DArray of one scan: ids (D,), z (D, 2) range and bearing."""
+    dets = []
+    zero = make("geometry_msgs/msg/Vector3", x=0.0, y=0.0, z=0.0)
+    for lid, (r, b) in zip(ids, z):
+        pose = _pose(make, r * math.cos(b), r * math.sin(b), 0.0)
+        res = make("vision_msgs/msg/ObjectHypothesisWithPose",
+                   hypothesis=make("vision_msgs/msg/ObjectHypothesis", class_id=str(int(lid)), score=1.0),
+                   pose=make("geometry_msgs/msg/PoseWithCovariance", pose=pose, covariance=np.zeros(36)))
+        dets.append(make("vision_msgs/msg/Detection3D", header=header(make, t, frame), results=[res],
+                         bbox=make("vision_msgs/msg/BoundingBox3D", center=_pose(make, 0, 0, 0), size=zero), id=""))
+    return make(DETECTIONS, header=header(make, t, frame), detections=dets)
