@@ -102,3 +102,20 @@ def test_a_missing_topic_names_the_topics_there(tmp_path):
     _bag(tmp_path / "a.mcap", [0.1, 0.2], [0.1, 0.2])
     with pytest.raises(BagError, match=r"no topic /scan_markers \(topics: /landmarks, /odom\)"):
         read_cycles(tmp_path / "a.mcap", detections_topic="/scan_markers")
+
+
+def test_the_rclpy_node_is_wiring_only():
+    import ast
+    from pathlib import Path
+
+    import m3p.ros2
+
+    src = (Path(m3p.ros2.__file__).parent / "node.py").read_text()
+    mods = set()
+    for n in ast.walk(ast.parse(src)):
+        if isinstance(n, ast.Import):
+            mods |= {a.name for a in n.names}
+        elif isinstance(n, ast.ImportFrom):
+            mods.add(n.module)
+    assert mods <= {"__future__", "argparse", "rclpy", "rclpy.node", "geometry_msgs", "nav_msgs.msg", "vision_msgs.msg",
+                    "m3p.agent", "m3p.ros2", "m3p.world"}, mods

@@ -127,3 +127,19 @@ def test_a_generated_building_map_loads_with_its_facing_markers(tmp_path):
     assert w.occupancy.shape == (round(d["bounds"][3] / 0.05), round(d["bounds"][2] / 0.05))
     assert np.isfinite(w.landmark_yaw).all() and len(w.walls) == 0 and len(w.map_walls) > 0
     assert not w.in_collision(np.array(d["start_pose"])[None])[0]
+
+
+def test_a_kidnapped_robot_localizes_correctly_in_a_map_server_building(tmp_path):
+    """Measured: seeds 0-9 all re-localized correctly after the kidnapping (2x3 look-alike
+    rooms, map at 5 cm, facing markers); three are checked here."""
+    from m3p.config import Config
+    from m3p.sim import EpisodeOptions, run_episode
+
+    write_map_world(rooms_world(2, 3, seed=0, wall=0.1), tmp_path / "b.yaml", resolution=0.05, thickness=0.1)
+    w = load_world(tmp_path / "b.yaml")
+    for seed in (0, 1, 2):
+        to = w.sample_free(1, rng=np.random.default_rng(1000 + seed), margin=0.05)[0]
+        ep = run_episode(w, Config(max_time=400.0), seed=seed,
+                         options=EpisodeOptions(kidnap_at=40.0, kidnap_to=tuple(map(float, to))))
+        s = ep.summary
+        assert s["kidnap_detected"] and s["localized"] and s["correct"], s

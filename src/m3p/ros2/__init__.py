@@ -13,6 +13,7 @@ Written (``make(typename, **fields)`` builds a message of the caller's library):
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -57,6 +58,62 @@ def detections_of(msg):
             continue
         out.append(Detection(lid, math.hypot(x, y), math.atan2(y, x)))
     return stamp_seconds(msg.header), out, skipped
+
+
+# ---------------------------------------------------------------- cycles
+MAX_GAP = 1.0  # s: a longer gap between scans is replayed as this long (and counted)
+
+
+@dataclass
+class Cycle:
+    """One agent cycle: the scan's stamp, its detections, the odometry since the last scan."""
+
+    t: float
+    detections: list
+    odometry: tuple | None  # (v, omega, dt); None for the first scan
+
+
+@dataclass
+class CycleBuilder:
+    """Odometry and scans (each in stamp order) -> the agent's cycles: each scan with the mean
+    twist since the previous scan, an odometry message's twist being the one held since the
+    previous message (after the last one, it holds on). Used by the bag reader and the node."""
+
+    skipped: dict = field(default_factory=dict)
+    _t: list = field(default_factory=list)
+    _u: list = field(default_factory=list)
+    _prev: float | None = None
+
+    def odometry(self, t: float, v: float, omega: float):
+        self._t.append(float(t))
+        self._u.append((float(v), float(omega)))
+
+    def scan(self, t: float, detections) -> Cycle | None:
+        """The cycle this scan ends, or None (counted in ``skipped``) for a repeated stamp."""
+        if self._prev is not None and t <= self._prev:
+            self._count("scans with a repeated or older stamp")
+            return None
+        odometry = None
+        if self._prev is not None:
+            if t - self._prev > MAX_GAP:
+                self._count("gaps longer than 1 s between scans (replayed as 1 s)")
+            v, w = self._twist_over(self._prev, t) if self._t else (0.0, 0.0)
+            odometry = (v, w, min(t - self._prev, MAX_GAP))
+        self._prev = t
+        drop = max(0, int(np.searchsorted(self._t, t, side="left")) - 1)  # older twists are spent
+        del self._t[:drop], self._u[:drop]
+        return Cycle(t, list(detections), odometry)
+
+    def _count(self, reason):
+        self.skipped[reason] = self.skipped.get(reason, 0) + 1
+
+    def _twist_over(self, a, b):
+        ot, ou = np.asarray(self._t), np.asarray(self._u)
+        edges = np.concatenate([[-np.inf], ot, [np.inf]])
+        j = np.arange(np.searchsorted(ot, a, side="left"), np.searchsorted(ot, b, side="left") + 1)
+        span = np.minimum(b, edges[j + 1]) - np.maximum(a, edges[j])
+        k = np.minimum(j, len(ot) - 1)
+        return tuple(float(x) for x in (span[:, None] * ou[k]).sum(axis=0) / span.sum())
 
 
 # ---------------------------------------------------------------- building messages

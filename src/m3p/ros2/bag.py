@@ -14,10 +14,9 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 
 from ..errors import M3PError
-from . import DETECTIONS, ODOMETRY, detections_of, odometry_of
+from . import DETECTIONS, ODOMETRY, CycleBuilder, detections_of, odometry_of
 
 # vision_msgs as Humble (4.x) defines them: rosbags' own stores do not carry the package
 VISION_MSGS = {
@@ -29,7 +28,6 @@ VISION_MSGS = {
                                    "vision_msgs/BoundingBox3D bbox\nstring id\n",
     "vision_msgs/msg/Detection3DArray": "std_msgs/Header header\nvision_msgs/Detection3D[] detections\n",
 }
-MAX_GAP = 1.0  # s: a longer gap between scans is replayed as this long (and counted)
 
 
 class BagError(M3PError):
@@ -59,15 +57,6 @@ def typestore():
 def maker(ts):
     """``make(typename, **fields)`` over a typestore's message classes."""
     return lambda name, **kw: ts.types[name](**kw)
-
-
-@dataclass
-class Cycle:
-    """One agent cycle: the scan's stamp, its detections, the odometry since the last scan."""
-
-    t: float
-    detections: list
-    odometry: tuple | None  # (v, omega, dt); None for the first scan
 
 
 @dataclass
@@ -117,8 +106,9 @@ def _cycles(bag, msgs, odom_topic, det_topic, truth_topic) -> BagContents:
         elif topic == det_topic:
             t, dets, n_bad = detections_of(m)
             scans.append((t, dets))
-            for _ in range(n_bad):
-                _count(skipped, "detections without an integer class id")
+            if n_bad:
+                key = "detections without an integer class id"
+                skipped[key] = skipped.get(key, 0) + n_bad
         else:
             t, _, _ = odometry_of(m)
             p, q = m.pose.pose.position, m.pose.pose.orientation
@@ -131,37 +121,17 @@ def _cycles(bag, msgs, odom_topic, det_topic, truth_topic) -> BagContents:
         if back is not None:
             raise BagError(f"{bag}: {name} stamps go backwards at message {back} "
                            f"({stamps[back - 1]:.3f} s, then {stamps[back]:.3f} s)")
-    ot = np.array([o[0] for o in odo])
-    ou = np.array([(o[1], o[2]) for o in odo])
-    cycles, prev = [], None
+    cycles = CycleBuilder()
+    for t, v, w in odo:
+        cycles.odometry(t, v, w)
+    out = []
     for t, dets in scans:
-        if prev is not None and t <= prev:
-            _count(skipped, "scans with a repeated stamp")
-            continue
-        odometry = None
-        if prev is not None:
-            if t - prev > MAX_GAP:
-                _count(skipped, "gaps longer than 1 s between scans (replayed as 1 s)")
-            v, w = _twist_over(ot, ou, prev, t)
-            odometry = (v, w, min(t - prev, MAX_GAP))
-        cycles.append(Cycle(t, dets, odometry))
-        prev = t
-    return BagContents(cycles, skipped, truth)
-
-
-def _count(skipped, reason):
-    skipped[reason] = skipped.get(reason, 0) + 1
-
-
-def _twist_over(ot, ou, a, b):
-    """The mean twist over (a, b]: an odometry message's twist is the one held since the
-    previous message (after the last one, its twist holds on)."""
-    edges = np.concatenate([[-np.inf], ot, [np.inf]])
-    j0, j1 = np.searchsorted(ot, a, side="left"), np.searchsorted(ot, b, side="left")
-    j = np.arange(j0, j1 + 1)
-    span = np.minimum(b, edges[j + 1]) - np.maximum(a, edges[j])
-    k = np.minimum(j, len(ot) - 1)
-    return tuple(float(x) for x in (span[:, None] * ou[k]).sum(axis=0) / span.sum())
+        c = cycles.scan(t, dets)
+        if c is not None:
+            out.append(c)
+    for reason, n in cycles.skipped.items():
+        skipped[reason] = skipped.get(reason, 0) + n
+    return BagContents(out, skipped, truth)
 
 
 class McapWriter:
