@@ -164,3 +164,27 @@ def test_merging_matches_the_sequential_greedy_across_the_seam(seed):
     assert sorted(out_ids.tolist()) == sorted(np.unique(owner).tolist())
     for g, lwg in zip(out_ids, out_lw):  # each group's weight is its members' total
         np.testing.assert_allclose(lwg, np.logaddexp.reduce(lw[owner == g]))
+
+
+def test_a_dense_prior_updated_in_chunks_equals_one_batch(monkeypatch):
+    """Large beliefs (the dense prior) are stepped in chunks so memory stays bounded; the
+    result must be what one batch gives: same survivors, weights, means and counts."""
+    import m3p.belief.tracker as tmod
+    from m3p.belief.initial import dense_prior
+    from m3p.config import InitConfig
+    from m3p.world import load_world
+
+    w = load_world("four-rooms")
+    s = LandmarkSensor(w)
+    tr = MultiHypothesisTracker(UnicycleModel(w.motion), s, TrackerConfig())
+    prior = dense_prior(w, InitConfig())
+    det = s.observe(w.sample_free(1, rng=np.random.default_rng(4))[0])
+    whole, info = tr.step(prior, np.zeros(2), det, merge=False)
+    monkeypatch.setattr(tmod, "STEP_CHUNK", 997)
+    parts, info_c = tr.step(prior, np.zeros(2), det, merge=False)
+    assert len(prior) > 20 * 997 and len(whole) > 0
+    assert np.array_equal(whole.ids, parts.ids)
+    assert np.allclose(whole.log_weights, parts.log_weights, atol=1e-9)
+    assert np.array_equal(whole.means, parts.means) and np.array_equal(whole.covs, parts.covs)
+    assert info.pruned == info_c.pruned and np.array_equal(info.n_matched, info_c.n_matched)
+    assert info.inconsistent == info_c.inconsistent and info.max_loglik == pytest.approx(info_c.max_loglik)

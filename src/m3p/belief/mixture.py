@@ -11,6 +11,8 @@ from scipy.special import logsumexp
 from ..geometry import TWO_PI, pose_residual, wrap_angle
 from .misses import MissLedger
 
+PAIR_CHUNK = 1_000_000  # candidate pairs tested at a time (a dense prior has 10^7)
+
 
 @dataclass
 class GaussianMixtureBelief:
@@ -105,10 +107,10 @@ def merge_modes(means, covs, log_weights, beta, threshold: float, ids=None):
         if len(pairs) == 0:
             return means, covs, log_weights, beta, ids, 0
         i, j = pairs[:, 0], pairs[:, 1]
-    r = pose_residual(means[i], means[j])
-    S = covs[i] + covs[j]
-    d2 = _quad_inv_3x3(S, r)
-    close = d2 < threshold
+    close = np.empty(len(i), dtype=bool)
+    for s in range(0, len(i), PAIR_CHUNK):  # in chunks: a dense prior has 10^7 candidate pairs
+        k = slice(s, s + PAIR_CHUNK)
+        close[k] = _quad_inv_3x3(covs[i[k]] + covs[j[k]], pose_residual(means[i[k]], means[j[k]])) < threshold
     if not close.any():
         return means, covs, log_weights, beta, ids, 0
     i, j = i[close], j[close]
@@ -123,17 +125,19 @@ def merge_modes(means, covs, log_weights, beta, threshold: float, ids=None):
     # leader; the same result as the sequential greedy, with array operations per round
     UNDECIDED, LEADER, ABSORBED = 0, 1, 2
     state = np.zeros(M, dtype=np.int8)
+    eh, el = heavy, light
     while True:
         und = state == UNDECIDED
         if not und.any():
             break
+        live = und[el]  # an edge whose lighter end is decided can change nothing any more
+        eh, el = eh[live], el[live]
         blocked = np.zeros(M, dtype=bool)
-        e = und[heavy] & und[light]
-        blocked[light[e]] = True
+        blocked[el[und[eh]]] = True
         new = und & ~blocked
         state[new] = LEADER
-        hit = new[heavy] & (state[light] == UNDECIDED)
-        state[light[hit]] = ABSORBED
+        hit = new[eh] & (state[el] == UNDECIDED)
+        state[el[hit]] = ABSORBED
     # an absorbed mode goes to its heaviest leader neighbour
     owner = np.arange(M)
     e = (state[heavy] == LEADER) & (state[light] == ABSORBED)

@@ -22,6 +22,7 @@ from .misses import MissLedger, id_to_position_map
 from .mixture import GaussianMixtureBelief, merge_modes
 
 LOG_2PI = np.log(2.0 * np.pi)
+STEP_CHUNK = 65_536  # modes per step_batch call when one belief is larger (a dense prior)
 
 
 @dataclass
@@ -55,15 +56,16 @@ class MultiHypothesisTracker:
         update with one scan; prune and merge. ``temper`` overrides cfg.likelihood_temper.
         Returns (new belief, StepInfo)."""
         M = len(belief)
-        ids = det.ids[None, :]
-        z = det.z[None, :, :]
         misses = None
         if self.cfg.miss_charge == "new_information":  # accounts by mode id -> by position
             misses = (belief.misses or MissLedger.empty()).remap(id_to_position_map(belief.ids), self.n_landmarks)
-        means, covs, lw, beta, alive, aux = self.step_batch(
-            belief.means[None], belief.covs[None], belief.log_weights[None], belief.beta[None],
-            np.ones((1, M), dtype=bool), np.asarray(u, dtype=float)[None], ids, z, temper=temper, dt=dt,
-            misses=misses)
+        if M > STEP_CHUNK and misses is None:
+            means, covs, lw, beta, alive, aux = self._step_chunked(belief, u, det, temper, dt)
+        else:
+            means, covs, lw, beta, alive, aux = self.step_batch(
+                belief.means[None], belief.covs[None], belief.log_weights[None], belief.beta[None],
+                np.ones((1, M), dtype=bool), np.asarray(u, dtype=float)[None], det.ids[None, :], det.z[None],
+                temper=temper, dt=dt, misses=misses)
         keep = alive[0]
         info = StepInfo(pruned=[int(i) for i in belief.ids[~keep]], n_matched=aux["n_match"][0],
                         n_predicted=aux["n_pred"][0], inconsistent=bool(aux["inconsistent"][0]),
@@ -75,6 +77,29 @@ class MultiHypothesisTracker:
             survivor = np.where(np.isin(belief.ids, mid), belief.ids, -1)  # by position: its id, or closed
             misses = aux["misses"].remap(survivor, self.n_landmarks)
         return GaussianMixtureBelief(mu, P, l, bt, mid, misses), info
+
+    def _step_chunked(self, belief, u, det, temper, dt):
+        """step_batch over a very large belief (a dense prior) in chunks of STEP_CHUNK modes,
+        so that memory stays bounded; the weights are normalised and pruned over the whole
+        belief afterwards, exactly as one batch would."""
+        M = len(belief)
+        parts = []
+        for s in range(0, M, STEP_CHUNK):
+            k = slice(s, min(M, s + STEP_CHUNK))
+            parts.append(self.step_batch(
+                belief.means[None, k], belief.covs[None, k], belief.log_weights[None, k], belief.beta[None, k],
+                np.ones((1, k.stop - k.start), dtype=bool), np.asarray(u, dtype=float)[None], det.ids[None, :],
+                det.z[None], temper=temper, dt=dt, finish=False))
+        cat = lambda i: np.concatenate([p[i] for p in parts], axis=1)  # noqa: E731
+        means, covs, log_w, beta = cat(0), cat(1), cat(2), cat(3)
+        alive = np.ones((1, M), dtype=bool)
+        log_w, alive = self._normalise_and_prune(log_w, alive)
+        aux = {k: np.concatenate([p[5][k] for p in parts], axis=1) for k in ("n_pred", "n_match", "unexplained")}
+        aux["max_loglik"] = np.max([p[5]["max_loglik"] for p in parts], axis=0)
+        n_det = (det.ids >= 0).sum()
+        aux["inconsistent"] = np.array([n_det >= 2 and aux["n_match"].max(initial=0) == 0])
+        aux["misses"] = None
+        return means, covs, log_w, beta, alive, aux
 
     def batch_misses(self, belief: GaussianMixtureBelief, copies: int) -> MissLedger | None:
         """The belief's negative-information accounts for ``copies`` copies of it in a batch
@@ -126,14 +151,15 @@ class MultiHypothesisTracker:
         return means, covs
 
     def step_batch(self, means, covs, log_w, beta, alive, u, det_ids, det_z, temper: float | None = None,
-                   dt: float | None = None, misses: MissLedger | None = None):
+                   dt: float | None = None, misses: MissLedger | None = None, finish: bool = True):
         """One predict + update + prune over B independent mixtures.
 
         u (B, 2); det_ids (B, D) with -1 padding; det_z (B, D, 2). Returns
         (means, covs, log_w, beta, alive, aux) with aux per-mode counts (B, M). With
         ``cfg.miss_charge == "new_information"``, ``misses`` holds the accounts of negative
         information already charged (keys over the flat modes b * M + m) and aux["misses"]
-        the updated ones (:mod:`m3p.belief.misses`)."""
+        the updated ones (:mod:`m3p.belief.misses`). ``finish=False`` returns the updated
+        log-weights unnormalised and unpruned (the caller finishes over a larger belief)."""
         cfg = self.cfg
         B, M = log_w.shape
         dt = self.motion.dt if dt is None else dt
@@ -242,10 +268,8 @@ class MultiHypothesisTracker:
 
         # ---- weights in log space, normalised per mixture; prune
         log_w = np.where(alive, log_w + ll, -np.inf)
-        log_w = log_w - logsumexp(log_w, axis=1, keepdims=True)
-        alive = alive & self._survivors(log_w, alive)
-        log_w = np.where(alive, log_w, -np.inf)
-        log_w = log_w - logsumexp(log_w, axis=1, keepdims=True)
+        if finish:
+            log_w, alive = self._normalise_and_prune(log_w, alive)
         aux = {"n_pred": n_pred, "n_match": n_match, "inconsistent": inconsistent, "max_loglik": max_ll,
                "unexplained": unexplained, "misses": aux_misses}
         return means, covs, log_w, beta, alive, aux
@@ -265,6 +289,12 @@ class MultiHypothesisTracker:
         stay = ~matched  # a detection closes the account; so does leaving the view (no pair)
         z_keep = np.where(same_view[:, None], z_at, zhat)
         return log_new, MissLedger.of_pairs(keys[stay], np.maximum(charged, pd)[stay], z_keep[stay])
+
+    def _normalise_and_prune(self, log_w, alive):
+        log_w = log_w - logsumexp(log_w, axis=1, keepdims=True)
+        alive = alive & self._survivors(log_w, alive)
+        log_w = np.where(alive, log_w, -np.inf)
+        return log_w - logsumexp(log_w, axis=1, keepdims=True), alive
 
     def _survivors(self, log_w, alive):
         """Prune w <= delta_w (paper). While the uniform weight 1/M is itself below delta_w
