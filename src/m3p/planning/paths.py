@@ -143,16 +143,33 @@ def rrt_star(grid: FreeGrid, bounds, start, goal, *, seed: int, iterations: int,
 
 
 def _shortcut(grid, pts):
-    """Deterministic greedy shortcutting: from each kept vertex jump to the farthest visible one."""
+    """Deterministic greedy shortcutting: from each kept vertex jump to the farthest visible
+    one (every later vertex tested in one batch of sample points)."""
+    pts = np.asarray(pts, dtype=float)
     out = [pts[0]]
     i = 0
     while i < len(pts) - 1:
-        j = len(pts) - 1
-        while j > i + 1 and not grid.segment_free(pts[i], pts[j]):
-            j -= 1
+        j = i + 1
+        if len(pts) - 1 > i + 1:
+            far = np.arange(i + 2, len(pts))
+            free = _segments_free(grid, pts[i], pts[far])
+            if free.any():
+                j = int(far[np.flatnonzero(free)[-1]])
         out.append(pts[j])
         i = j
     return np.array(out)
+
+
+def _segments_free(grid, a, bs) -> np.ndarray:
+    """(K,) FreeGrid.segment_free(a, bs[k]) for every k, from one lookup of all their samples."""
+    n = np.maximum(2, np.ceil(np.hypot(bs[:, 0] - a[0], bs[:, 1] - a[1]) / (0.5 * grid.res)).astype(np.int64) + 1)
+    seg = np.repeat(np.arange(len(bs)), n)
+    start = np.repeat(np.cumsum(n) - n, n)
+    k = np.arange(len(seg)) - start
+    t = k * (1.0 / (n[seg] - 1))  # as np.linspace(0, 1, n) computes them, its end exactly 1
+    t = np.where(k == n[seg] - 1, 1.0, t)[:, None]
+    ok = grid.free_many(a[None, :2] * (1 - t) + bs[seg, :2] * t)
+    return np.bincount(seg, weights=~ok, minlength=len(bs)) == 0
 
 
 def path_length(pts) -> float:

@@ -98,8 +98,25 @@ class World:
         return d
 
     def in_collision(self, points, margin: float = 0.0) -> np.ndarray:
-        """(N,) True where a robot disc of radius ``robot_radius + margin`` touches anything."""
-        return self.clearance(points) < self.robot_radius + margin
+        """(N,) True where a robot disc of radius ``robot_radius + margin`` touches anything.
+        Exact; where a clearance grid is already cached, only points whose cell cannot decide
+        (clearance is 1-Lipschitz: within half a cell diagonal of the centre's) are computed."""
+        pts = np.atleast_2d(np.asarray(points, dtype=float))[:, :2]
+        need = self.robot_radius + margin
+        cached = [k for k in self._grid_cache if k * np.sqrt(0.5) + self.occlusion_tolerance < need]
+        if not cached or len(pts) < 64:
+            return self.clearance(pts) < need
+        grid, origin, res = self.clearance_grid(min(cached))
+        ix = np.floor((pts[:, 0] - origin[0]) / res).astype(np.int64)
+        iy = np.floor((pts[:, 1] - origin[1]) / res).astype(np.int64)
+        inside = (ix >= 0) & (iy >= 0) & (ix < grid.shape[0]) & (iy < grid.shape[1])
+        g = np.where(inside, grid[np.clip(ix, 0, grid.shape[0] - 1), np.clip(iy, 0, grid.shape[1] - 1)], -np.inf)
+        half_diag = res * np.sqrt(0.5)
+        out = g + half_diag < need  # surely in collision (outside the grid: outside the bounds)
+        unsure = np.flatnonzero(inside & (g - half_diag < need) & ~out)
+        if len(unsure):
+            out[unsure] = self.clearance(pts[unsure]) < need
+        return out
 
     def clearance_grid(self, resolution: float):
         """Exact clearance at the centres of a grid of cells (cached): (grid (nx, ny), origin, res)."""
