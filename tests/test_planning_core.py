@@ -103,3 +103,48 @@ def test_the_rate_objective_is_the_gain_per_second_of_expected_duration(ctx):
     assert gain_only.score[0] == pytest.approx(near.gain[0])  # the paper's objective is the default
     with pytest.raises(ValueError, match="objective"):
         _evaluate(ctx, b, 0.2, c_fail=0.0, time_weight=0.0, objective="fastest")
+
+
+def test_the_counting_estimate_chooses_as_well_as_exact_rollouts_on_small_beliefs():
+    """Where rollouts are too costly the gain is estimated by counting hypotheses left
+    (m3p.planning.counting). On maze beliefs after initialization (measured, seeds 1-3: the
+    estimate's choice has the best exact gain in 2, 97% of it in 1), its choice keeps at
+    least 90% of the best exact gain."""
+    from m3p.agent import make_context
+    from m3p.config import Config
+    from m3p.perf import _initialized
+    from m3p.planning.counting import estimate_candidates
+    from m3p.planning.m3p import M3PPlanner
+    from m3p.world import load_world
+
+    world, cfg = load_world("maze"), Config()
+    ctx = make_context(world, cfg)
+    checked = 0
+    for seed in (1, 2, 3):
+        pose = world.sample_free(1, rng=np.random.default_rng(seed), margin=0.05)[0]
+        agent, _ = _initialized(world, cfg, pose, context=ctx)
+        d = M3PPlanner(ctx).plan(agent.belief, rng=np.random.default_rng(0))
+        assert not d.estimated  # small beliefs: exact rollouts
+        c = d.candidates
+        paths = PathSet.from_paths([k.path for k in c], [k.target[2] for k in c])
+        est = estimate_candidates(agent.belief, np.array([k.mode for k in c]), paths, ctx.controller, ctx.tracker,
+                                  ctx.sensor, ctx.world, horizon_steps=ctx.horizon_steps, c_fail=cfg.planner.c_fail,
+                                  time_weight=cfg.planner.time_weight)
+        exact_gain = np.array([k.gain for k in c])
+        if exact_gain.max() >= 1.0:
+            checked += 1
+            assert exact_gain[int(np.argmax(est.score))] >= 0.9 * exact_gain.max()
+    assert checked >= 2
+
+
+def test_large_beliefs_switch_to_the_estimate(ctx):
+    from m3p.planning.m3p import M3PPlanner
+
+    b = _belief([0.5, 0.5])
+    assert not M3PPlanner(ctx).plan(b, rng=np.random.default_rng(0)).estimated
+    import copy
+
+    ctx0 = copy.copy(ctx)
+    ctx0.cfg = ctx.cfg.with_(exact_rollout_limit=0)
+    d = M3PPlanner(ctx0).plan(b, rng=np.random.default_rng(0))
+    assert d.estimated and d.candidates and not d.fallback

@@ -337,7 +337,7 @@ class LocalizationAgent:
                 self.decisions.append(d)
             self.policy, self._ids_at_plan = d.policy, b.ids.copy()
             self._collision_plan = reason == "expected collision"
-            self._event("replan", reason=reason, modes=len(b), chosen=d.chosen, fallback=d.fallback,
+            self._event("replan", reason=reason, modes=len(b), chosen=d.chosen, fallback=d.fallback, estimated=d.estimated,
                         wall_s=d.wall_s, candidates=[c.to_dict() for c in d.candidates], means=b.means,
                         weights=b.weights, covs=b.covs, ids=b.ids,
                         planner=planner.name if planner is self.planner else "errands")

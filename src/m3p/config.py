@@ -266,6 +266,12 @@ class PlannerConfig(_Validated):
     objective: str = "gain"
     rate_offset: float = 1.0  # s: the stop, the replan and the scans a decision costs besides its motion
     max_targets_per_mode: int = 2  # candidates per mode (best targets by Alg. 2 + tie-breaks)
+    # rollouts are exact (the tracker on candidates x modes mixtures) while candidates x modes^2
+    # (mode-states per rollout step) stays at or under this; above, the gain is estimated by
+    # counting the hypotheses each candidate leaves (m3p.planning.counting). Measured: 16 modes
+    # and 32 candidates (131,072) replan exactly in about 1.3 s; 52 modes and 102 candidates
+    # (276,000) took 30 s for 6 of their rollout steps
+    exact_rollout_limit: int = 150_000
     grid_resolution: float = 0.02  # m, clearance and line-of-sight grids
 
     SECTION = "planner"
@@ -284,6 +290,7 @@ class PlannerConfig(_Validated):
         "time_weight": dict(lo=0),
         "rate_offset": dict(lo=0, lo_open=True),
         "max_targets_per_mode": dict(lo=1, integer=True),
+        "exact_rollout_limit": dict(lo=0, integer=True),
         "grid_resolution": dict(lo=0.001, hi=0.2),
     }
 

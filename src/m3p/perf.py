@@ -3,7 +3,9 @@
 Targets: replan_maze_8_modes_s <= 2.0, init_maze_s <= 5, graph_build_10000_s <= 3,
 belief_step_10000_modes_s <= 0.05, episode_maze_wall_over_sim <= 1.0. The agent's cycle on a
 robot: agent_step_track_s (tracking 8 modes, no replan) and agent_step_replan_s (a cycle that
-replans; agent_step_replan_max_s the worst seen), from the paper's 8-mode belief in the maze. Static precomputations
+replans; agent_step_replan_max_s the worst seen), from the paper's 8-mode belief in the maze.
+Building scale, once each: init_rooms64_s, replan_rooms64_s (rooms 8 x 8) and
+replan_144_modes_s (rooms 12 x 12, a mode in every room). Static precomputations
 (the visibility map, the graph) are cached on disk; the graph benchmark builds without the cache.
 """
 
@@ -113,4 +115,46 @@ def run_perf(repeats: int = 3, log=lambda s: None) -> dict:
         ratios.append(ep.summary["wall_s"] / max(ep.summary["sim_time_s"], 1e-9))
     res["episode_maze_wall_over_sim"] = float(np.median(ratios))
     log(f"episode_maze_wall_over_sim {res['episode_maze_wall_over_sim']:.3f}")
+    res.update(_building_scale(log))
+    return res
+
+
+def _building_scale(log) -> dict:
+    """Building scale, once each (minutes, not seconds): rooms --rows 8 --cols 8 (64
+    identical rooms, 10 x 15 m): the initialization from its start pose and the first replan
+    at the belief it leaves; and a replan at 144 live modes (rooms 12 x 12, one mode per room
+    at the same place in it)."""
+    from .agent import make_context
+    from .belief import GaussianMixtureBelief
+    from .config import Config
+    from .planning.m3p import M3PPlanner
+    from .world.generate import rooms_world
+    from .world.loader import world_from_dict
+
+    cfg, res = Config(), {}
+    w64 = world_from_dict(rooms_world(8, 8, seed=0), source="rooms-8x8")
+    ctx = make_context(w64, cfg)
+    ctx.graph
+    t0 = time.perf_counter()
+    agent, _ = _initialized(w64, cfg, w64.start_pose, context=ctx)
+    res["init_rooms64_s"] = time.perf_counter() - t0
+    res["init_rooms64_modes"] = len(agent.belief)
+    d = M3PPlanner(ctx).plan(agent.belief, rng=np.random.default_rng(2))
+    res["replan_rooms64_s"], res["replan_rooms64_candidates"] = d.wall_s, len(d.candidates)
+    log(f"init_rooms64_s {res['init_rooms64_s']:.2f} ({len(agent.belief)} modes), replan_rooms64_s "
+        f"{d.wall_s:.2f} ({len(d.candidates)} candidates{', estimated' if d.estimated else ''})")
+    d12 = rooms_world(12, 12, seed=0)
+    w144 = world_from_dict(d12, source="rooms-12x12")
+    ctx = make_context(w144, cfg)
+    ctx.graph
+    w, h, c, v = 1.2, 1.2, 0.7, 0.7  # the generator's room layout, scale 1
+    p = np.array(d12["start_pose"], dtype=float)
+    means = np.array([[p[0] + k * w, p[1] + r * (h + c), p[2]] for r in range(12) for k in range(12)])
+    b = GaussianMixtureBelief.uniform(means, np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2]))
+    d = M3PPlanner(ctx).plan(b, rng=np.random.default_rng(2))
+    res["replan_144_modes_s"], res["replan_144_modes_candidates"] = d.wall_s, len(d.candidates)
+    log(f"replan_144_modes_s {d.wall_s:.2f} ({len(b)} modes, {len(d.candidates)} candidates)")
+    import resource
+
+    res["perf_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return res

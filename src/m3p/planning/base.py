@@ -90,6 +90,7 @@ class Decision:
     wall_s: float = 0.0
     n_modes: int = 0
     truncated: int = 0  # rollout step at which the wall-clock safety cap stopped them (0 = never)
+    estimated: bool = False  # the gains were estimated by counting hypotheses, not exact rollouts
 
     @property
     def best(self) -> Candidate | None:

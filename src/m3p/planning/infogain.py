@@ -69,7 +69,6 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     collided_at = np.zeros(B)  # step of collision, 0 = none
     steps_used = np.zeros(B)
     rp = paths.take(cand_of)
-    r = world.robot_radius
     L = tracker.n_landmarks
     misses = tracker.batch_misses(belief, B)  # negative information charged, over flat modes b * M + m
     t = 0
@@ -80,7 +79,7 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
         est = means[a, own[a]]
         u, progress[a], done = controller.control(est, rp.take(a), progress[a])
         truth[a] = tracker.motion.f(truth[a], u)
-        hit = world.clearance(truth[a]) < r
+        hit = world.in_collision(truth[a])
         collided_at[a[hit]] = t
         ids, z = sensor.observe_batch(truth[a])
         flat_a = (a[:, None] * M + np.arange(M)).ravel()  # the active mixtures' flat modes

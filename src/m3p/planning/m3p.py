@@ -15,6 +15,7 @@ import numpy as np
 from ..errors import ConfigError, PlanningError
 from ..geometry import angle_diff
 from .base import Candidate, Decision, PlanningContext, replan_reason
+from .counting import estimate_candidates
 from .infogain import evaluate_candidates
 from .paths import path_length, rrt_star
 from .policy import PathSet, SpinPolicy
@@ -104,14 +105,18 @@ class M3PPlanner(SafePlanner):
         if not cands:
             raise PlanningError("no candidate: no target reachable")
         paths = PathSet.from_paths([c.path for c in cands], [c.target[2] for c in cands])
-        ev = evaluate_candidates(belief, np.array([c.mode for c in cands]), paths, ctx.controller, ctx.tracker,
-                                 ctx.sensor, ctx.world, horizon_steps=ctx.horizon_steps, c_fail=cfg.c_fail,
-                                 time_weight=cfg.time_weight, objective=cfg.objective,
-                                 rate_offset=cfg.rate_offset, wall_cap=cfg.rollout_wall_cap)
+        kw = dict(horizon_steps=ctx.horizon_steps, c_fail=cfg.c_fail, time_weight=cfg.time_weight,
+                  objective=cfg.objective, rate_offset=cfg.rate_offset)
+        args = (belief, np.array([c.mode for c in cands]), paths, ctx.controller, ctx.tracker, ctx.sensor, ctx.world)
+        estimated = len(cands) * len(belief) ** 2 > cfg.exact_rollout_limit
+        if estimated:
+            ev = estimate_candidates(*args, **kw)
+        else:
+            ev = evaluate_candidates(*args, wall_cap=cfg.rollout_wall_cap, **kw)
         best = int(np.argmax(ev.score))  # every candidate is evaluated at every replan
         for k, c in enumerate(cands):
             c.score, c.gain = float(ev.score[k]), float(ev.gain[k])
             c.collision_prob, c.expected_time = float(ev.collision_prob[k]), float(ev.expected_time[k])
         c = cands[best]
         return Decision(policy=ctx.path_policy(c.mode_id, c.path, c.target[2]), candidates=cands, chosen=best,
-                        truncated=ev.truncated)
+                        truncated=ev.truncated, estimated=estimated)

@@ -1,0 +1,100 @@
+"""Estimated information gain for beliefs too large for exact rollouts: counting the
+hypotheses a candidate leaves (in the spirit of Corominas Murtra et al. 2008).
+
+The exact objective (:mod:`m3p.planning.infogain`) runs the tracker on C x M mixtures of M
+modes each step. Here, per candidate, the controller drives the candidate's own mode once,
+noise-free; every mode then makes the same motion (the same controls, from its own pose), and
+each step every mode's view is reduced to the multiset of ids it sees (a 64-bit hash). With
+mode j as the truth, mode k is removed after ``scans_to_prune`` scans on which its view
+differs from j's: that many scans of a landmark missed at ``p_detect`` bring a mode below
+``delta_w`` under the tempered update. The rollout under truth j ends as the exact one does:
+the policy is done, the candidate's own mode is removed, one mode is left, the truth
+collides, or the horizon. Cost per step: C x M poses' visibility and C x M x M comparisons of
+integers, instead of C x M x M tracker mode-updates.
+
+It is a conservative estimate (views that differ only in range or bearing count as the same),
+checked against the exact objective on small beliefs in the tests.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .infogain import Evaluation, _score, weight_entropy
+
+
+def scans_to_prune(tracker_cfg) -> int:
+    """Scans of a missed landmark that take a mode of equal weight below delta_w."""
+    per_scan = -tracker_cfg.likelihood_temper * math.log1p(-tracker_cfg.p_detect)
+    return max(1, math.ceil(-math.log(tracker_cfg.delta_w) / per_scan))
+
+
+def estimate_candidates(belief, cand_modes, paths, controller, tracker, sensor, world, *, horizon_steps: int,
+                        c_fail: float, time_weight: float, objective: str = "gain",
+                        rate_offset: float = 1.0) -> Evaluation:
+    """The Evaluation of :func:`m3p.planning.infogain.evaluate_candidates`, estimated by counting."""
+    M, C = len(belief), len(cand_modes)
+    motion, dt = tracker.motion, tracker.motion.dt
+    K = scans_to_prune(tracker.cfg)
+    own = np.asarray(cand_modes)
+    keys = _id_keys(sensor)
+    x_own = belief.means[own].copy()
+    x = np.broadcast_to(belief.means, (C, M, 3)).copy()  # every mode's pose, per candidate
+    progress = np.zeros(C)
+    driving = np.ones(C, dtype=bool)
+    mismatch = np.zeros((C, M, M), dtype=np.int16)  # [c, j (truth), k]: scans k's view differed
+    removed_at = np.zeros((C, M, M), dtype=np.int32)  # step k was removed under truth j, 0 = not
+    ended_at = np.zeros((C, M), dtype=np.int32)  # step the rollout under truth j ended
+    collided_at = np.zeros((C, M), dtype=np.int32)
+    t = 0
+    for t in range(1, horizon_steps + 1):
+        a = np.flatnonzero(driving)
+        if len(a) == 0:
+            break
+        u, progress[a], done = controller.control(x_own[a], paths.take(a), progress[a])
+        x_own[a] = motion.f(x_own[a], u)
+        xa = motion.f(x[a], np.repeat(u[:, None, :], M, axis=1))
+        x[a] = xa
+        open_ = ended_at[a] == 0  # (A, M) truths still rolling
+        hit = world.in_collision(xa.reshape(-1, 3)).reshape(len(a), M) & open_
+        collided_at[a] = np.where(hit, t, collided_at[a])
+        sig = _signatures(sensor, xa.reshape(-1, 3), keys).reshape(len(a), M)
+        differs = (sig[:, :, None] != sig[:, None, :]) & open_[:, :, None]
+        mm = mismatch[a] + differs
+        mismatch[a] = mm
+        newly = (mm >= K) & (removed_at[a] == 0)
+        removed_at[a] = np.where(newly, t, removed_at[a])
+        left = M - (removed_at[a] > 0).sum(axis=2)  # (A, M) modes left under each truth
+        own_gone = removed_at[a][np.arange(len(a)), :, own[a]] > 0  # (A, M)
+        end = open_ & (hit | own_gone | (left <= 1) | done[:, None])
+        ended_at[a] = np.where(end, t, ended_at[a])
+        driving[a[(ended_at[a] > 0).all(axis=1)]] = False
+    ended_at = np.where(ended_at == 0, t, ended_at)
+    removed = ((removed_at > 0) & (removed_at <= ended_at[:, :, None])).sum(axis=2).astype(float)
+    w = belief.weights
+    penalty = np.where(collided_at > 0, c_fail / np.maximum(collided_at, 1), 0.0)
+    gain = removed @ w
+    exp_time = (ended_at * dt) @ w
+    score = _score((removed - penalty) @ w, exp_time, objective, rate_offset) - time_weight * exp_time
+    left_w = np.where((removed_at > 0) & (removed_at <= ended_at[:, :, None]), 0.0, w[None, None, :])
+    ent = weight_entropy(left_w / left_w.sum(axis=2, keepdims=True))
+    return Evaluation(score=score, gain=gain, collision_prob=(collided_at > 0) @ w, expected_time=exp_time,
+                      removed=removed, steps=t, final_entropy=ent)
+
+
+def _id_keys(sensor):
+    """A random 64-bit key per landmark id (fixed seed: the hash, not a draw of the episode)."""
+    ids = sensor.lm_ids
+    uniq, inv = np.unique(ids, return_inverse=True)
+    k = np.random.default_rng(0x5EED).integers(1, 2**63 - 1, len(uniq), dtype=np.int64).astype(np.uint64)
+    return k[inv]
+
+
+def _signatures(sensor, poses, keys):
+    """(N,) a hash of the multiset of ids each pose sees (0 for none)."""
+    n, l, _ = sensor.visible(poses)
+    out = np.zeros(len(poses), dtype=np.uint64)
+    np.add.at(out, n, keys[l])  # wrapping uint64 sums: a multiset hash
+    return out
