@@ -56,7 +56,7 @@ def replay_bag(world, bag: Path, out: Path, *, config=None, planner: str = "m3p"
             log.step(c.t, pose, u, False, det, agent.belief if agent.belief is not None else GaussianMixtureBelief.empty())
     log.close()
     log.save(out / "log.npz", world)
-    summary = rec.summary(agent, world, bag, contents, truth)
+    summary = rec.summary(agent, world, bag, contents, truth, seed)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
@@ -97,9 +97,12 @@ class _Timeline:
         if agent.localized and self.t_localized is None:
             self.t_localized = t
 
-    def summary(self, agent, world, bag, contents, truth) -> dict:
+    def summary(self, agent, world, bag, contents, truth, seed) -> dict:
         est = agent.estimate if agent.localized else None
-        s = {"bag": str(bag), "world": world.name, "scans": len(contents.cycles),
+        init = next((e for e in agent.events if e["type"] == "init"), None)
+        s = {"bag": str(bag), "world": world.name, "planner": agent.planner.name, "seed": seed,
+             "scans": len(contents.cycles), "replans": len(agent.decisions),
+             "initial_modes": None if init is None else int(init["modes"]),
              "duration_s": round(contents.cycles[-1].t - contents.cycles[0].t, 3) if contents.cycles else 0.0,
              "localized": agent.localized, "time_to_localize_s": None, "localized_at_stamp_s": None, "pose": None,
              "modes_over_time": self.modes, "skipped": contents.skipped, "ground_truth": truth is not None}
