@@ -148,3 +148,20 @@ def test_large_beliefs_switch_to_the_estimate(ctx):
     ctx0.cfg = ctx.cfg.with_(exact_rollout_limit=0)
     d = M3PPlanner(ctx0).plan(b, rng=np.random.default_rng(0))
     assert d.estimated and d.candidates and not d.fallback
+
+
+def test_a_belief_wider_than_max_planning_modes_is_planned_on_its_heaviest_modes(ctx):
+    import copy
+
+    from m3p.planning.m3p import M3PPlanner
+
+    rng = np.random.default_rng(5)
+    means = ctx.world.sample_free(12, rng=rng, margin=0.1)
+    lw = np.log(np.linspace(1.0, 2.0, 12))
+    b = GaussianMixtureBelief(means, np.stack([P0] * 12), lw - np.logaddexp.reduce(lw), np.zeros(12))
+    ctx4 = copy.copy(ctx)
+    ctx4.cfg = ctx.cfg.with_(max_planning_modes=4)
+    d = M3PPlanner(ctx4).plan(b, rng=np.random.default_rng(0))
+    heaviest = set(b.ids[np.argsort(-b.log_weights)[:4]].tolist())
+    assert d.candidates and not d.fallback and d.n_modes == 12
+    assert {c.mode_id for c in d.candidates} <= heaviest

@@ -131,6 +131,7 @@ class LocalizationAgent:
         self.belief = None
         self.policy = None
         self._ids_at_plan = None
+        self._planned_ids = None
         self._collision_plan = False  # the current plan was made because a collision was expected
         self._init = None
         self._last_cmd = np.zeros(2)
@@ -330,12 +331,13 @@ class LocalizationAgent:
             return Command(0.0, 0.0)
         planner, rng = (self._errands, self._errand_rng) if self.phase == LOCALIZED else (self.planner, self._rng)
         b = self.belief
-        reason = planner.needs_replan(self.policy, b, self._ids_at_plan, check_collision=not self._collision_plan)
+        reason = planner.needs_replan(self.policy, b, self._ids_at_plan, check_collision=not self._collision_plan,
+                                      planned_ids=self._planned_ids)
         if reason:
             d = planner.plan(b, rng=rng)
             if planner is self.planner:
                 self.decisions.append(d)
-            self.policy, self._ids_at_plan = d.policy, b.ids.copy()
+            self.policy, self._ids_at_plan, self._planned_ids = d.policy, b.ids.copy(), d.planned_ids
             self._collision_plan = reason == "expected collision"
             self._event("replan", reason=reason, modes=len(b), chosen=d.chosen, fallback=d.fallback, estimated=d.estimated,
                         wall_s=d.wall_s, candidates=[c.to_dict() for c in d.candidates], means=b.means,

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, M3PError
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -220,10 +220,18 @@ def _run_local(tasks, workers, max_time, settings, record):
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     # spawn: fresh interpreters, no state forked from the parent (OMPL, caches, RNGs)
+    from concurrent.futures.process import BrokenProcessPool
+
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-        futs = [ex.submit(run_one, w, p, s, max_time, settings, d) for w, p, s, d in tasks]
+        futs = {ex.submit(run_one, w, p, s, max_time, settings, d): (w, p, s) for w, p, s, d in tasks}
         for f in as_completed(futs):
-            record(f.result())
+            try:
+                record(f.result())
+            except BrokenProcessPool:  # the OS killed a worker (out of memory, most often)
+                w, p, s = futs[f]
+                raise M3PError(f"a worker process died while running {w} {p} seed {s} (out of memory?); the "
+                               "episodes finished so far are kept in episodes.jsonl, and the same command "
+                               "resumes with the rest") from None
 
 
 def _run_dask(tasks, scheduler, max_time, settings, record):

@@ -272,6 +272,9 @@ class PlannerConfig(_Validated):
     # and 32 candidates (131,072) replan exactly in about 1.3 s; 52 modes and 102 candidates
     # (276,000) took 30 s for 6 of their rollout steps
     exact_rollout_limit: int = 150_000
+    # a belief wider than this is planned on its heaviest modes only (candidates, truths and
+    # rollouts), which bounds a replan's memory and time; the tracker keeps every mode
+    max_planning_modes: int = 64
     grid_resolution: float = 0.02  # m, clearance and line-of-sight grids
 
     SECTION = "planner"
@@ -291,6 +294,7 @@ class PlannerConfig(_Validated):
         "rate_offset": dict(lo=0, lo_open=True),
         "max_targets_per_mode": dict(lo=1, integer=True),
         "exact_rollout_limit": dict(lo=0, integer=True),
+        "max_planning_modes": dict(lo=2, integer=True),
         "grid_resolution": dict(lo=0.001, hi=0.2),
     }
 

@@ -91,6 +91,7 @@ class Decision:
     n_modes: int = 0
     truncated: int = 0  # rollout step at which the wall-clock safety cap stopped them (0 = never)
     estimated: bool = False  # the gains were estimated by counting hypotheses, not exact rollouts
+    planned_ids: np.ndarray | None = None  # the modes planned on, when only the heaviest were
 
     @property
     def best(self) -> Candidate | None:
@@ -104,11 +105,11 @@ class Planner(Protocol):
 
     def plan(self, belief, *, rng: np.random.Generator) -> Decision: ...
 
-    def needs_replan(self, policy, belief, ids_at_plan, check_collision: bool = True) -> str: ...
+    def needs_replan(self, policy, belief, ids_at_plan, check_collision: bool = True, planned_ids=None) -> str: ...
 
 
 def replan_reason(ctx: PlanningContext, policy, belief, ids_at_plan, on_mode_change: bool = True,
-                  check_collision: bool = True) -> str:
+                  check_collision: bool = True, planned_ids=None) -> str:
     """Alg. 1's break conditions, shared by every planner: no policy yet, the policy finished (a
     bump recovery always runs to its end first), the modes changed, the horizon passed, or (with
     ``check_collision``: not again for a plan made because of one) a live mode is expected to hit
@@ -119,8 +120,7 @@ def replan_reason(ctx: PlanningContext, policy, belief, ids_at_plan, on_mode_cha
         return policy.finished_reason if policy.finished else ""
     if policy.finished:
         return policy.finished_reason
-    if on_mode_change and (len(belief) != len(ids_at_plan) or not np.array_equal(np.sort(belief.ids),
-                                                                                  np.sort(ids_at_plan))):
+    if on_mode_change and _modes_changed(belief.ids, ids_at_plan, planned_ids):
         return "modes changed"
     if policy.expired:
         return "horizon"
@@ -136,3 +136,11 @@ def replan_reason(ctx: PlanningContext, policy, belief, ids_at_plan, on_mode_cha
             if world.in_collision(x).any():
                 return "expected collision"
     return ""
+
+
+def _modes_changed(ids, at_plan, planned_ids=None) -> bool:
+    """Whether the modes differ from those at the plan. A plan made on the heaviest modes only
+    (``planned_ids``) is redone when one of those is gone."""
+    if planned_ids is not None:
+        return not np.isin(planned_ids, ids).all()
+    return len(ids) != len(at_plan) or not np.array_equal(np.sort(ids), np.sort(at_plan))

@@ -48,8 +48,9 @@ class SafePlanner:
         d.n_modes = len(belief)
         return d
 
-    def needs_replan(self, policy, belief, ids_at_plan, check_collision: bool = True) -> str:
-        return replan_reason(self.ctx, policy, belief, ids_at_plan, self.replan_on_mode_change, check_collision)
+    def needs_replan(self, policy, belief, ids_at_plan, check_collision: bool = True, planned_ids=None) -> str:
+        return replan_reason(self.ctx, policy, belief, ids_at_plan, self.replan_on_mode_change, check_collision,
+                             planned_ids)
 
     def _spin(self, rng, seconds, rate=None):
         rate = 0.5 * self.ctx.motion.cfg.max_turn_rate if rate is None else rate
@@ -80,6 +81,8 @@ class M3PPlanner(SafePlanner):
         ctx, cfg = self.ctx, self.ctx.cfg
         if len(belief) < 2:
             raise PlanningError("one mode: nothing to disambiguate")
+        wide = len(belief) > cfg.max_planning_modes
+        belief = _heaviest(belief, cfg.max_planning_modes)
         targets = select_targets(belief, ctx.graph, ctx.world, ctx.sensor, cfg.neighbourhood_radius,
                                  per_mode=cfg.max_targets_per_mode)
         cands = []
@@ -119,4 +122,18 @@ class M3PPlanner(SafePlanner):
             c.collision_prob, c.expected_time = float(ev.collision_prob[k]), float(ev.expected_time[k])
         c = cands[best]
         return Decision(policy=ctx.path_policy(c.mode_id, c.path, c.target[2]), candidates=cands, chosen=best,
-                        truncated=ev.truncated, estimated=estimated)
+                        truncated=ev.truncated, estimated=estimated, planned_ids=belief.ids.copy() if wide else None)
+
+
+def _heaviest(belief, k: int):
+    """The belief planned on: its ``k`` heaviest modes, renormalised (ties: the lower index).
+    The tracker keeps every mode; a belief this wide is replanned on as modes fall away."""
+    if len(belief) <= k:
+        return belief
+    from ..belief.mixture import GaussianMixtureBelief
+
+    keep = np.sort(np.argsort(-belief.log_weights, kind="stable")[:k])
+    lw = belief.log_weights[keep]
+    lw = lw - np.logaddexp.reduce(lw)
+    return GaussianMixtureBelief(belief.means[keep], belief.covs[keep], lw, belief.beta[keep], belief.ids[keep],
+                                 belief.misses)
