@@ -8,6 +8,7 @@ safe for every hypothesis, and is reported in the decision; the planner never ra
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -130,10 +131,5 @@ def _heaviest(belief, k: int):
     The tracker keeps every mode; a belief this wide is replanned on as modes fall away."""
     if len(belief) <= k:
         return belief
-    from ..belief.mixture import GaussianMixtureBelief
-
-    keep = np.sort(np.argsort(-belief.log_weights, kind="stable")[:k])
-    lw = belief.log_weights[keep]
-    lw = lw - np.logaddexp.reduce(lw)
-    return GaussianMixtureBelief(belief.means[keep], belief.covs[keep], lw, belief.beta[keep], belief.ids[keep],
-                                 belief.misses)
+    sub = belief.subset(np.sort(np.argsort(-belief.log_weights, kind="stable")[:k]))
+    return dataclasses.replace(sub, log_weights=sub.log_weights - np.logaddexp.reduce(sub.log_weights))
