@@ -14,7 +14,6 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-
 from ..errors import M3PError
 from . import DETECTIONS, ODOMETRY, CycleBuilder, detections_of, odometry_of
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..agent import INITIALIZING, LocalizationAgent
+from ..agent import INITIALIZING, Estimate, LocalizationAgent
 from ..belief.mixture import GaussianMixtureBelief
 from ..models.sensor import Detections
 from ..sim.log import EpisodeLog
@@ -134,8 +134,6 @@ def write_episode_bag(arrays, path: Path):
             w.write("/landmarks", DETECTIONS, tk, detections_msg(make, tk, arrays["det_ids"][sl], arrays["det_z"][sl]))
             ms = slice(mo[k], mo[k + 1])
             if ms.stop > ms.start:
-                from ..agent import Estimate
-
                 lw = arrays["log_weights"][ms]
                 ests = [Estimate(*arrays["means"][ms][i], cov=arrays["covs"][ms][i], weight=float(np.exp(lw[i])))
                         for i in np.argsort(-lw)[:MODES_PUBLISHED]]
