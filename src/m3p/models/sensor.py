@@ -15,6 +15,7 @@ import numpy as np
 
 from ..cache import cache_key, load_or_build
 from ..geometry import angle_diff, point_segment_distance, rays_cross, wrap_angle
+from . import visibility_kernel
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,7 @@ class LandmarkSensor:
         self._cos_incidence = float(np.cos(self.cfg.max_incidence))
         self._tol = float(getattr(world, "occlusion_tolerance", 0.0))
         self._build_occluder_index()
+        self.use_kernel = visibility_kernel.available()  # False: the numpy path (the same answers)
 
     def with_noise_scale(self, k: float):
         """The same sensor (sharing every precomputed array) with noise scaled by k."""
@@ -219,6 +221,11 @@ class LandmarkSensor:
         if len(self.lm_xy) == 0:
             e = np.zeros(0, dtype=np.int64)
             return e, e.copy(), np.zeros((0, 2)), np.zeros(0)
+        if self.use_kernel:
+            use_pvs, cell = self._pvs_cells(poses, rmax, chunk)
+            return visibility_kernel.visible_pairs(
+                poses, rmax, fov, shift, use_pvs, cell, self._pvs_or_empty, self.lm_xy, self._facing, self._normal,
+                self._cos_incidence, self._tmin, self._tmax, self.N_BINS, self._segs, self._occ_idx, self._tol)
         for s in range(0, len(poses), chunk):
             p = poses[s:s + chunk]
             n, l, dx, dy, r2 = self._in_range(p, rmax)
@@ -240,6 +247,28 @@ class LandmarkSensor:
             out_z.append(np.stack([r[ok], b[ok]], axis=-1))
             out_c.append(clear[ok])
         return np.concatenate(out_n), np.concatenate(out_l), np.concatenate(out_z), np.concatenate(out_c)
+
+    def _pvs_cells(self, poses, rmax, chunk):
+        """(use_pvs (N,), cell (N,)): which poses test only their cell's potentially visible
+        set, as :meth:`_in_range` decides it (per chunk of poses: all of them inside the bounds)."""
+        N = len(poses)
+        use = np.zeros(N, dtype=bool)
+        cell = np.zeros(N, dtype=np.int64)
+        if self._pvs is None or rmax > self._reach:
+            return use, cell
+        b = self.world.bounds
+        nx, ny = self._pvs_shape
+        ix = np.floor((poses[:, 0] - b[0]) / self.PVS_CELL)
+        iy = np.floor((poses[:, 1] - b[1]) / self.PVS_CELL)
+        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        for s in range(0, N, chunk):
+            use[s:s + chunk] = inside[s:s + chunk].all()
+        cell[use] = (ix[use] * ny + iy[use]).astype(np.int64)
+        return use, cell
+
+    @property
+    def _pvs_or_empty(self):
+        return self._pvs if self._pvs is not None else np.zeros((1, 1), dtype=np.int32)
 
     def _faces(self, l, dx, dy, r2):
         """(P,) whether each pair's marker faces the pose: no facing, or the pose within

@@ -92,7 +92,7 @@ class M3PPlanner(SafePlanner):
             for tg in tl:
                 try:
                     if self.path_planner == "grid":
-                        search = search or ctx.paths.from_start(belief.means[i])
+                        search = search or ctx.paths.from_start(belief.means[i], [t.pose for t in tl])
                         path = ctx.paths.path(search, tg.pose)
                     else:
                         seed = int(rng.integers(1, 2**31 - 1))

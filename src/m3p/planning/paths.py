@@ -11,9 +11,12 @@ from __future__ import annotations
 
 import time
 
+import math
+
 import numpy as np
 
 from ..errors import PlanningError
+from ..jit import available as jit_available, njit
 
 _ompl = None
 
@@ -144,8 +147,17 @@ def rrt_star(grid: FreeGrid, bounds, start, goal, *, seed: int, iterations: int,
 
 def _shortcut(grid, pts):
     """Deterministic greedy shortcutting: from each kept vertex jump to the farthest visible
-    one (every later vertex tested in one batch of sample points)."""
+    one (compiled: later vertices tested from the last down, each segment until its first
+    blocked sample; numpy: every later vertex tested in one batch of sample points)."""
     pts = np.asarray(pts, dtype=float)
+    if jit_available():
+        keep = _shortcut_kernel(grid.mask, float(grid.origin[0]), float(grid.origin[1]), float(grid.res),
+                                np.ascontiguousarray(pts[:, :2]))
+        return pts[keep]
+    return _shortcut_numpy(grid, pts)
+
+
+def _shortcut_numpy(grid, pts):
     out = [pts[0]]
     i = 0
     while i < len(pts) - 1:
@@ -158,6 +170,41 @@ def _shortcut(grid, pts):
         out.append(pts[j])
         i = j
     return np.array(out)
+
+
+@njit
+def _shortcut_kernel(mask, ox, oy, res, pts):
+    """The indices of the vertices :func:`_shortcut` keeps, with the same sample points."""
+    n_pts = pts.shape[0]
+    keep = np.empty(n_pts, dtype=np.int64)
+    keep[0] = 0
+    n_keep = 1
+    i = 0
+    while i < n_pts - 1:
+        j = i + 1
+        for k in range(n_pts - 1, i + 1, -1):
+            if _segment_free(mask, ox, oy, res, pts[i, 0], pts[i, 1], pts[k, 0], pts[k, 1]):
+                j = k
+                break
+        keep[n_keep] = j
+        n_keep += 1
+        i = j
+    return keep[:n_keep]
+
+
+@njit
+def _segment_free(mask, ox, oy, res, ax, ay, bx, by):
+    """FreeGrid.segment_free, sample for sample (t as np.linspace gives it, its end exactly 1)."""
+    n = max(2, int(math.ceil(math.hypot(bx - ax, by - ay) / (0.5 * res))) + 1)
+    step = 1.0 / (n - 1)
+    nx, ny = mask.shape
+    for k in range(n):
+        t = 1.0 if k == n - 1 else k * step
+        ix = int(math.floor((ax * (1 - t) + bx * t - ox) / res))
+        iy = int(math.floor((ay * (1 - t) + by * t - oy) / res))
+        if ix < 0 or iy < 0 or ix >= nx or iy >= ny or not mask[ix, iy]:
+            return False
+    return True
 
 
 def _segments_free(grid, a, bs) -> np.ndarray:
@@ -217,8 +264,13 @@ class GridPlanner:
         iy = np.clip(((xy[:, 1] - g.origin[1]) / g.res).astype(np.int64), 0, g.ny - 1)
         return ix * g.ny + iy
 
-    def from_start(self, start):
-        """Dijkstra from start: (distances to every cell, predecessors, start used, prefix)."""
+    def from_start(self, start, goals=None):
+        """Dijkstra from start: (distances to every cell, predecessors, start used, prefix).
+
+        With ``goals`` (K, >=2), the search may stop at twice the farthest goal's straight-line
+        distance plus a metre (far cells then read inf); where some free goal lies beyond that,
+        it runs again unbounded. The cells it reaches get the distances and predecessors of the
+        unbounded search (checked: tests/test_kernels.py)."""
         from scipy.sparse.csgraph import dijkstra
 
         s = np.asarray(start, dtype=float)[:2]
@@ -228,7 +280,15 @@ class GridPlanner:
             if s2 is None:
                 raise PlanningError("start is not in free space")
             prefix, s = [s], s2
-        dist, pred = dijkstra(self.graph, indices=self.cell(s), return_predecessors=True)
+        src = self.cell(s)
+        if goals is not None and len(goals):
+            g = np.asarray(goals, dtype=float)[:, :2]
+            g = g[self.grid.free_many(g)]
+            limit = 2.0 * float(np.hypot(g[:, 0] - s[0], g[:, 1] - s[1]).max(initial=0.0)) + 1.0
+            dist, pred = dijkstra(self.graph, indices=src, return_predecessors=True, limit=limit)
+            if np.isfinite(dist[self.cells(g)]).all():
+                return dist, pred, s, prefix
+        dist, pred = dijkstra(self.graph, indices=src, return_predecessors=True)
         return dist, pred, s, prefix
 
     def path(self, search, goal):

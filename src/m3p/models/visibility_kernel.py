@@ -1,0 +1,172 @@
+"""The sensor's visibility test fused into one compiled loop over (pose, landmark) pairs.
+
+:meth:`LandmarkSensor._visible` runs about thirty numpy calls per batch of poses; on the
+planner's small batches (a few thousand mode-states per rollout step) their per-call overhead,
+not the arithmetic, is the cost. This kernel does the same tests in the same order with the
+same floating-point operations, one pose at a time: range (within the pose's potentially
+visible set), field of view, facing, then occlusion through the polar map with the exact
+segment test near wall ends, from the pose and, for the soft edge, from the pose moved sideways.
+
+Compiled by numba (:mod:`m3p.jit`); where numba cannot be imported the sensor keeps its
+numpy path; ``tests/test_kernels.py`` holds the two equal, pair for pair.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..geometry import wrap_angle
+from ..jit import available, njit
+
+TWO_PI = 2.0 * math.pi
+UNSURE = np.float32(1e-6)  # the polar map's band (float32, as the numpy path computes it)
+
+
+@njit(inline="always")
+def _wrap(a):
+    return a - TWO_PI * math.floor((a + math.pi) / TWO_PI)
+
+
+@njit
+def _ray_hits(p0x, p0y, lx, ly, segs, idx_row, end_eps, tol):
+    """geometry.rays_cross for one ray pose -> landmark against the landmark's own edges."""
+    rx, ry = lx - p0x, ly - p0y
+    eps = end_eps
+    if tol > 0.0:
+        eps = max(end_eps, tol / max(math.hypot(rx, ry), 1e-12))
+    for j in range(idx_row.shape[0]):
+        s = segs[idx_row[j]]
+        svx, svy = s[2] - s[0], s[3] - s[1]
+        qpx, qpy = s[0] - p0x, s[1] - p0y
+        denom = rx * svy - ry * svx
+        if abs(denom) < 1e-14:
+            continue
+        t = (qpx * svy - qpy * svx) / denom
+        u = (qpx * ry - qpy * rx) / denom
+        if t >= 0.0 and t < 1.0 - eps and u >= 0.0 and u <= 1.0:
+            return True
+    return False
+
+
+@njit
+def _occluded(px, py, l, lm_xy, tmin, tmax, n_bins, segs, occ_idx, end_eps, tol):
+    """LandmarkSensor._occluded for one ray: the polar map decides, except in its band."""
+    lx, ly = lm_xy[l, 0], lm_xy[l, 1]
+    if tmin.shape[0] == 0:
+        return _ray_hits(px, py, lx, ly, segs, occ_idx[l], end_eps, tol)
+    dx, dy = px - lx, py - ly
+    dist = math.hypot(dx, dy)
+    k = int((math.atan2(dy, dx) + math.pi) * (n_bins / TWO_PI))
+    k = min(max(k, 0), n_bins - 1)
+    lo, hi = tmin[l, k], tmax[l, k]
+    if dist >= lo - UNSURE and dist <= hi + UNSURE:
+        return _ray_hits(px, py, lx, ly, segs, occ_idx[l], end_eps, tol)
+    return dist > hi
+
+
+@njit
+def _pose_pairs(i, p, rmax2, fov, shift, soft, lm_row, lm_xy, facing, normal, cos_inc, tmin, tmax, n_bins,
+                segs, occ_idx, end_eps, tol, out_l, out_r, out_dx, out_dy, out_c, start):
+    """The visible pairs of pose i (landmarks lm_row, in order), written from ``start``;
+    returns their count."""
+    px, py, pth = p[i, 0], p[i, 1], p[i, 2]
+    n_out = 0
+    for j in range(lm_row.shape[0]):
+        l = lm_row[j]
+        dx, dy = lm_xy[l, 0] - px, lm_xy[l, 1] - py
+        r2 = dx * dx + dy * dy
+        if not r2 <= rmax2:
+            continue
+        b = _wrap(math.atan2(dy, dx) - pth)
+        if not abs(b) <= fov[i]:
+            continue
+        if facing[l]:
+            cos_in = -(dx * normal[l, 0] + dy * normal[l, 1]) / math.sqrt(max(r2, 1e-18))
+            if not cos_in >= cos_inc:
+                continue
+        r = math.sqrt(r2)
+        clear = 0.0 if _occluded(px, py, l, lm_xy, tmin, tmax, n_bins, segs, occ_idx, end_eps, tol) else 0.5
+        if soft:
+            rr = max(r, 1e-9)
+            ox, oy = (-dy / rr) * shift[i], (dx / rr) * shift[i]
+            if not _occluded(px + ox, py + oy, l, lm_xy, tmin, tmax, n_bins, segs, occ_idx, end_eps, tol):
+                clear += 0.25
+            if not _occluded(px - ox, py - oy, l, lm_xy, tmin, tmax, n_bins, segs, occ_idx, end_eps, tol):
+                clear += 0.25
+        if clear > 0.0:
+            k = start + n_out
+            out_l[k], out_r[k], out_dx[k], out_dy[k], out_c[k] = l, r, dx, dy, clear
+            n_out += 1
+    return n_out
+
+
+@njit
+def _visible_pairs(p, rmax, fov, shift, soft, use_pvs, cell, pvs, n_lm, lm_xy, facing, normal, cos_inc,
+                   tmin, tmax, n_bins, segs, occ_idx, end_eps, tol):
+    """Every visible (pose, landmark) pair, ordered by pose then landmark: (n, l, r, dx, dy,
+    clear), dx and dy the landmark's offset from the pose.
+    Poses with ``use_pvs`` test their cell's potentially visible set (row ``cell[i]`` of
+    ``pvs``, padded with n_lm), the others every landmark. One pass into buffers that double
+    when a pose could overflow them."""
+    N = p.shape[0]
+    rmax2 = rmax * rmax
+    every = np.arange(n_lm).astype(pvs.dtype)
+    cap = max(16, 4 * N)
+    out_n = np.empty(cap, dtype=np.int64)
+    out_l = np.empty(cap, dtype=np.int64)
+    out_r = np.empty(cap)
+    out_dx = np.empty(cap)
+    out_dy = np.empty(cap)
+    out_c = np.empty(cap)
+    total = 0
+    for i in range(N):
+        row = _row(i, use_pvs, cell, pvs, n_lm, every)
+        if total + row.shape[0] > cap:
+            cap = 2 * (total + row.shape[0])
+            out_n, out_l = _grow(out_n, cap), _grow(out_l, cap)
+            out_r, out_dx, out_dy, out_c = _grow(out_r, cap), _grow(out_dx, cap), _grow(out_dy, cap), _grow(out_c, cap)
+        k = _pose_pairs(i, p, rmax2, fov, shift, soft, row, lm_xy, facing, normal, cos_inc, tmin, tmax, n_bins,
+                        segs, occ_idx, end_eps, tol, out_l, out_r, out_dx, out_dy, out_c, total)
+        out_n[total:total + k] = i
+        total += k
+    return out_n[:total], out_l[:total], out_r[:total], out_dx[:total], out_dy[:total], out_c[:total]
+
+
+@njit
+def _grow(a, cap):
+    b = np.empty(cap, dtype=a.dtype)
+    b[:a.shape[0]] = a
+    return b
+
+
+@njit
+def _row(i, use_pvs, cell, pvs, n_lm, every):
+    if not use_pvs[i]:
+        return every
+    row = pvs[cell[i]]
+    k = 0
+    while k < row.shape[0] and row[k] < n_lm:  # ascending, padded with n_lm at the end
+        k += 1
+    return row[:k]
+
+
+def visible_pairs(poses, rmax: float, fov, shift, use_pvs, cell, pvs, lm_xy, facing, normal, cos_inc: float,
+                  tmin, tmax, n_bins: int, segs, occ_idx, tol: float, end_eps: float = 1e-9):
+    """The compiled visibility of :class:`~m3p.models.sensor.LandmarkSensor` (see its
+    ``_visible``): poses (N, 3), fov (N,), shift (N,) or None (hard edge). Returns
+    (pose_idx, lm_idx, z (P, 2), clear (P,))."""
+    soft = shift is not None
+    shift = np.zeros(len(poses)) if shift is None else np.ascontiguousarray(shift, dtype=float)
+    f32 = np.zeros((0, 1), dtype=np.float32)
+    poses = np.ascontiguousarray(poses, dtype=float)
+    n, l, r, dx, dy, c = _visible_pairs(
+        poses, float(rmax), np.ascontiguousarray(fov, dtype=float), shift, soft,
+        use_pvs, cell, pvs, len(lm_xy), lm_xy, facing, normal, float(cos_inc),
+        f32 if tmin is None else tmin, f32 if tmax is None else tmax, int(n_bins), segs, occ_idx,
+        float(end_eps), float(tol))
+    # the bearings again with numpy's arctan2, whose last bit can differ from the compiled one:
+    # the same bearings as the numpy path, so that replacing it changes no episode
+    b = wrap_angle(np.arctan2(dy, dx) - poses[n, 2])
+    return n, l, np.stack([r, b], axis=-1), c

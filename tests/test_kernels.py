@@ -1,0 +1,88 @@
+"""Compiled kernels (numba) and the numpy paths they replace give the same answers, bit for bit,
+so that installing numba changes the speed of an episode and nothing else."""
+
+import numpy as np
+import pytest
+
+from m3p.config import Config
+from m3p.jit import available
+from m3p.models.sensor import LandmarkSensor
+from m3p.planning.paths import FreeGrid, GridPlanner, _shortcut, _shortcut_numpy
+from m3p.world import load_world
+from m3p.world.generate import rooms_world, write_map_world
+
+pytestmark = pytest.mark.skipif(not available(), reason="numba is not installed")
+
+
+@pytest.fixture(scope="module")
+def building(tmp_path_factory):
+    """A map_server map with markers that face one way (occupancy edges, facing, wall tolerance)."""
+    d = tmp_path_factory.mktemp("building")
+    write_map_world(rooms_world(2, 3, seed=0, wall=0.1), d / "b.yaml", resolution=0.05, thickness=0.1)
+    return load_world(d / "b.yaml")
+
+
+def _worlds(building):
+    return [load_world("maze"), load_world("office"), building]
+
+
+@pytest.mark.parametrize("soft", [False, True])
+def test_the_compiled_visibility_equals_the_numpy_one(building, soft):
+    for world in _worlds(building):
+        sensor = LandmarkSensor(world)
+        rng = np.random.default_rng(3)
+        poses = world.sample_free(3000, rng=rng)
+        # poses near landmarks and walls (the polar map's band), and a few outside the bounds
+        near = world.landmark_xy[rng.integers(0, len(world.landmark_xy), 1000)] + rng.normal(0, 0.15, (1000, 2))
+        poses = np.concatenate([poses, np.column_stack([near, rng.uniform(-np.pi, np.pi, 1000)]),
+                                poses[:5] + [50.0, 0.0, 0.0]])
+        margin = 0.05 + 0.2 * rng.random(len(poses))
+        shift = 0.1 * rng.random(len(poses)) if soft else None
+        out = []
+        for kernel in (False, True):
+            sensor.use_kernel = kernel
+            # two chunk sizes: a chunk with a pose outside the bounds tests every landmark
+            out.append(sensor._visible(poses, 0.3, margin, shift, 4096) + sensor._visible(poses, 0.3, margin, shift, 700))
+        assert len(out[0][0]) > 1000
+        for a, b in zip(*out):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_the_compiled_shortcut_keeps_the_numpy_vertices():
+    world = load_world("maze")
+    grid = FreeGrid(world, 0.02, Config().planner.clearance_margin)
+    gp = GridPlanner(grid)
+    rng = np.random.default_rng(0)
+    starts, goals = world.sample_free(12, rng=rng, margin=0.05), world.sample_free(12, rng=rng, margin=0.05)
+    n_paths = 0
+    for s, g in zip(starts, goals):
+        dist, pred, s_used, _ = gp.from_start(s)
+        c = gp.cell(g)
+        if not grid.is_free(*g[:2]) or not np.isfinite(dist[c]):
+            continue
+        cells = [c]
+        while pred[cells[-1]] >= 0:
+            cells.append(int(pred[cells[-1]]))
+        xy = np.column_stack([grid.origin[0] + (np.array(cells[::-1]) // grid.ny + 0.5) * grid.res,
+                              grid.origin[1] + (np.array(cells[::-1]) % grid.ny + 0.5) * grid.res])
+        np.testing.assert_array_equal(_shortcut(grid, xy), _shortcut_numpy(grid, xy))
+        n_paths += 1
+    assert n_paths >= 8
+
+
+def test_a_search_bounded_by_its_goals_gives_the_unbounded_paths(building):
+    for world in _worlds(building):
+        cfg = Config().planner
+        gp = GridPlanner(FreeGrid(world, cfg.grid_resolution, cfg.clearance_margin))
+        rng = np.random.default_rng(1)
+        starts = world.sample_free(6, rng=rng, margin=0.05)
+        for s in starts:
+            goals = s[None, :] + np.column_stack([rng.uniform(-1.2, 1.2, (8, 2)), np.zeros(8)])
+            goals = goals[gp.grid.free_many(goals)]
+            bounded, full = gp.from_start(s, goals), gp.from_start(s)
+            reached = np.isfinite(bounded[0])
+            np.testing.assert_array_equal(bounded[0][reached], full[0][reached])
+            np.testing.assert_array_equal(bounded[1][reached], full[1][reached])
+            for g in goals:
+                if np.isfinite(full[0][gp.cell(g)]):
+                    np.testing.assert_array_equal(gp.path(bounded, g), gp.path(full, g))
