@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from .jit import available as jit_available, njit
 
 TWO_PI = 2.0 * np.pi
 
@@ -63,6 +67,36 @@ def point_segment_distance(points, segments):
     t = np.clip(t, 0.0, 1.0)
     proj = a + t[..., None] * d
     return np.linalg.norm(p - proj, axis=-1)
+
+
+def nearest_segment_distance(points, segments):
+    """(N,) distance from each point (N, 2) to the nearest of segments (K, 4): the row minimum
+    of :func:`point_segment_distance`, compiled without its (N, K) temporaries where numba is
+    installed (the same operations, so the same bits)."""
+    p = np.ascontiguousarray(np.asarray(points, dtype=float)[:, :2])
+    s = np.ascontiguousarray(segments, dtype=float)
+    if len(s) == 0:
+        return np.full(len(p), np.inf)
+    if jit_available():
+        return _nearest_segment_distance(p, s)
+    return point_segment_distance(p, s).min(axis=1)
+
+
+@njit
+def _nearest_segment_distance(p, segs):
+    out = np.empty(p.shape[0])
+    for n in range(p.shape[0]):
+        best = np.inf
+        for k in range(segs.shape[0]):
+            ax, ay = segs[k, 0], segs[k, 1]
+            dx, dy = segs[k, 2] - ax, segs[k, 3] - ay
+            dd = dx * dx + dy * dy
+            t = ((p[n, 0] - ax) * dx + (p[n, 1] - ay) * dy) / (dd if dd > 0 else 1.0)
+            t = min(max(t, 0.0), 1.0)
+            ex, ey = p[n, 0] - (ax + t * dx), p[n, 1] - (ay + t * dy)
+            best = min(best, math.sqrt(ex * ex + ey * ey))
+        out[n] = best
+    return out
 
 
 def rays_cross(p0, p1, segs, end_eps=1e-9, end_tol: float = 0.0):

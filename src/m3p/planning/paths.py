@@ -267,9 +267,9 @@ class GridPlanner:
     def from_start(self, start, goals=None):
         """Dijkstra from start: (distances to every cell, predecessors, start used, prefix).
 
-        With ``goals`` (K, >=2), the search may stop at twice the farthest goal's straight-line
+        With ``goals`` (K, >=2), the search stops at twice the farthest goal's straight-line
         distance plus a metre (far cells then read inf); where some free goal lies beyond that,
-        it runs again unbounded. The cells it reaches get the distances and predecessors of the
+        it runs again to four times that, then unbounded. The cells it reaches get the distances and predecessors of the
         unbounded search (checked: tests/test_kernels.py)."""
         from scipy.sparse.csgraph import dijkstra
 
@@ -281,15 +281,16 @@ class GridPlanner:
                 raise PlanningError("start is not in free space")
             prefix, s = [s], s2
         src = self.cell(s)
+        limits = [np.inf]
         if goals is not None and len(goals):
             g = np.asarray(goals, dtype=float)[:, :2]
             g = g[self.grid.free_many(g)]
-            limit = 2.0 * float(np.hypot(g[:, 0] - s[0], g[:, 1] - s[1]).max(initial=0.0)) + 1.0
+            first = 2.0 * float(np.hypot(g[:, 0] - s[0], g[:, 1] - s[1]).max(initial=0.0)) + 1.0
+            limits = [first, 4.0 * first, np.inf]
+        for limit in limits:
             dist, pred = dijkstra(self.graph, indices=src, return_predecessors=True, limit=limit)
-            if np.isfinite(dist[self.cells(g)]).all():
+            if limit == np.inf or np.isfinite(dist[self.cells(g)]).all():
                 return dist, pred, s, prefix
-        dist, pred = dijkstra(self.graph, indices=src, return_predecessors=True)
-        return dist, pred, s, prefix
 
     def path(self, search, goal):
         dist, pred, s, prefix = search

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import MotionConfig, SensorConfig
-from ..geometry import point_segment_distance, points_in_polygon, polygon_edges
+from ..geometry import nearest_segment_distance, points_in_polygon, polygon_edges
 from .occupancy import OccupancyGrid
 
 
@@ -87,7 +87,7 @@ class World:
         """Exact distance (N,) from each point to the nearest wall, obstacle edge or bound;
         negative inside a solid obstacle or outside the bounds."""
         pts = np.atleast_2d(np.asarray(points, dtype=float))[:, :2]
-        d = point_segment_distance(pts, self.colliders).min(axis=1)
+        d = nearest_segment_distance(pts, self.colliders)
         b = self.bounds
         outside = (pts[:, 0] < b[0]) | (pts[:, 0] > b[2]) | (pts[:, 1] < b[1]) | (pts[:, 1] > b[3])
         for poly in self.obstacles:
