@@ -86,3 +86,49 @@ def test_a_search_bounded_by_its_goals_gives_the_unbounded_paths(building):
             for g in goals:
                 if np.isfinite(full[0][gp.cell(g)]):
                     np.testing.assert_array_equal(gp.path(bounded, g), gp.path(full, g))
+
+
+def test_the_compiled_clearance_equals_the_numpy_one(building):
+    from m3p.geometry import nearest_segment_distance, point_segment_distance
+
+    rng = np.random.default_rng(2)
+    for world in _worlds(building):
+        b = world.bounds
+        pts = np.column_stack([rng.uniform(b[0] - 0.5, b[2] + 0.5, 5000), rng.uniform(b[1] - 0.5, b[3] + 0.5, 5000)])
+        segs = np.concatenate([world.colliders, [[1.0, 1.0, 1.0, 1.0]]])  # with a degenerate segment
+        np.testing.assert_array_equal(nearest_segment_distance(pts, segs), point_segment_distance(pts, segs).min(axis=1))
+
+
+def test_the_compiled_merge_moments_equal_the_numpy_ones():
+    from m3p.belief.mixture import _group_moments, _group_moments_numpy
+
+    rng = np.random.default_rng(4)
+    M, G = 5000, 700
+    means = np.column_stack([rng.uniform(0, 5, M), rng.uniform(0, 5, M), rng.uniform(-np.pi, np.pi, M)])
+    A = rng.normal(0, 0.05, (M, 3, 3))
+    covs = A @ np.swapaxes(A, 1, 2) + 1e-4 * np.eye(3)
+    inv = np.sort(rng.integers(0, G, M))
+    rng.shuffle(inv)
+    groups = np.array([np.flatnonzero(inv == g)[0] for g in range(G)])
+    lw = rng.normal(0, 1, M)
+    wn = np.exp(lw - np.array([np.logaddexp.reduce(lw[inv == g]) for g in range(G)])[inv])
+    beta = rng.uniform(0, 2, M)
+    for a, b in zip(_group_moments(means, covs, beta, groups, inv, wn),
+                    _group_moments_numpy(means, covs, beta, groups, inv, wn)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_the_sequential_greedy_merge_equals_the_rounds():
+    from m3p.belief.mixture import _greedy_owner, _greedy_owner_rounds
+
+    rng = np.random.default_rng(5)
+    for M, E in ((50, 200), (2000, 12000), (3000, 3000)):
+        i, j = rng.integers(0, M, E), rng.integers(0, M, E)
+        pairs = np.unique(np.sort(np.column_stack([i, j])[i != j], axis=1), axis=0)
+        order = rng.permutation(M)
+        rank = np.empty(M, dtype=np.int64)
+        rank[order] = np.arange(M)
+        a, b = pairs[:, 0], pairs[:, 1]
+        heavy, light = np.where(rank[a] < rank[b], a, b), np.where(rank[a] < rank[b], b, a)
+        np.testing.assert_array_equal(_greedy_owner(M, heavy, light, order, rank),
+                                      _greedy_owner_rounds(M, heavy, light, order, rank))

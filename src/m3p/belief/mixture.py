@@ -9,9 +9,10 @@ from scipy.spatial import cKDTree
 from scipy.special import logsumexp
 
 from ..geometry import TWO_PI, pose_residual, wrap_angle
+from ..jit import available as jit_available, njit
 from .misses import MissLedger
 
-PAIR_CHUNK = 1_000_000  # candidate pairs tested at a time (a dense prior has 10^7)
+PAIR_CHUNK = 250_000  # candidate pairs tested at a time (a dense prior has 10^7; 54 MB of temporaries)
 
 
 @dataclass
@@ -120,9 +121,24 @@ def merge_modes(means, covs, log_weights, beta, threshold: float, ids=None):
     # each pair points from the heavier mode to the lighter one
     heavy = np.where(rank[i] < rank[j], i, j)
     light = np.where(rank[i] < rank[j], j, i)
-    # greedy by weight (the heaviest mode absorbs its unabsorbed lighter neighbours, in weight
-    # order), computed in rounds: a mode is a leader when no heavier neighbour is undecided or a
-    # leader; the same result as the sequential greedy, with array operations per round
+    # greedy by weight: the heaviest mode absorbs its unabsorbed lighter neighbours, in weight
+    # order; an absorbed mode goes to its heaviest leader neighbour
+    greedy = _greedy_owner if jit_available() else _greedy_owner_rounds
+    owner = greedy(M, heavy, light, order, rank)
+    groups = np.unique(owner)
+    inv = np.searchsorted(groups, owner)
+    lw_group = np.full(len(groups), -np.inf)
+    np.logaddexp.at(lw_group, inv, log_weights)
+    wn = np.exp(log_weights - lw_group[inv])  # weight within its group
+    moments = _group_moments if jit_available() else _group_moments_numpy
+    out_mu, out_P, out_beta = moments(means, covs, beta, groups, inv, wn)
+    return out_mu, out_P, lw_group, out_beta, ids[groups], int(M - len(groups))
+
+
+def _greedy_owner_rounds(M, heavy, light, order, rank):
+    """The greedy merge's owner of every mode (itself for a leader), computed in rounds of array
+    operations: a mode is a leader when no heavier neighbour is undecided or a leader; the same
+    result as the sequential greedy (:func:`_greedy_owner`)."""
     UNDECIDED, LEADER, ABSORBED = 0, 1, 2
     state = np.zeros(M, dtype=np.int8)
     eh, el = heavy, light
@@ -138,7 +154,6 @@ def merge_modes(means, covs, log_weights, beta, threshold: float, ids=None):
         state[new] = LEADER
         hit = new[eh] & (state[el] == UNDECIDED)
         state[el[hit]] = ABSORBED
-    # an absorbed mode goes to its heaviest leader neighbour
     owner = np.arange(M)
     e = (state[heavy] == LEADER) & (state[light] == ABSORBED)
     h, l = heavy[e], light[e]
@@ -146,11 +161,40 @@ def merge_modes(means, covs, log_weights, beta, threshold: float, ids=None):
     h, l = h[first], l[first]
     keep = np.r_[True, l[1:] != l[:-1]]
     owner[l[keep]] = h[keep]
-    groups = np.unique(owner)
-    inv = np.searchsorted(groups, owner)
-    lw_group = np.full(len(groups), -np.inf)
-    np.logaddexp.at(lw_group, inv, log_weights)
-    wn = np.exp(log_weights - lw_group[inv])  # weight within its group
+    return owner
+
+
+@njit
+def _greedy_owner(M, heavy, light, order, rank):
+    """The sequential greedy: modes in weight order (``order``, heaviest first); one still
+    undecided leads and absorbs its undecided lighter neighbours. O(modes + pairs), where the
+    rounds take one pass over the pairs per round (hundreds of rounds on a dense prior)."""
+    start = np.zeros(M + 1, dtype=np.int64)
+    for e in range(heavy.shape[0]):
+        start[heavy[e] + 1] += 1
+    for m in range(M):
+        start[m + 1] += start[m]
+    fill = start[:-1].copy()
+    nbr = np.empty(heavy.shape[0], dtype=np.int64)
+    for e in range(heavy.shape[0]):
+        nbr[fill[heavy[e]]] = light[e]
+        fill[heavy[e]] += 1
+    absorbed = np.zeros(M, dtype=np.bool_)
+    owner = np.arange(M)
+    for m in order:
+        if absorbed[m]:
+            continue
+        for k in range(start[m], start[m + 1]):
+            l = nbr[k]
+            if not absorbed[l]:
+                absorbed[l] = True
+                owner[l] = m
+    return owner
+
+
+def _group_moments_numpy(means, covs, beta, groups, inv, wn):
+    """Moment matching of each group (mode m in group inv[m], weight wn[m] within it, led by
+    mode groups[g]): (means (G, 3), covs (G, 3, 3), beta (G,))."""
     ref = means[groups[inv]]
     d = pose_residual(means, ref)
     mean_d = np.zeros((len(groups), 3))
@@ -164,7 +208,49 @@ def merge_modes(means, covs, log_weights, beta, threshold: float, ids=None):
     out_P = 0.5 * (out_P + np.swapaxes(out_P, 1, 2))
     out_beta = np.zeros(len(groups))
     np.add.at(out_beta, inv, wn * beta)
-    return out_mu, out_P, lw_group, out_beta, ids[groups], int(M - len(groups))
+    return out_mu, out_P, out_beta
+
+
+@njit
+def _group_moments(means, covs, beta, groups, inv, wn):
+    """:func:`_group_moments_numpy` as two loops over the modes in order (np.add.at's order, so
+    the same sums), without its (M, 3, 3) temporaries (a dense prior has millions of modes)."""
+    G = groups.shape[0]
+    mean_d = np.zeros((G, 3))
+    for m in range(means.shape[0]):
+        g, r = inv[m], groups[inv[m]]
+        mean_d[g, 0] += wn[m] * (means[m, 0] - means[r, 0])
+        mean_d[g, 1] += wn[m] * (means[m, 1] - means[r, 1])
+        mean_d[g, 2] += wn[m] * _wrap(means[m, 2] - means[r, 2])
+    out_mu = np.empty((G, 3))
+    for g in range(G):
+        for c in range(3):
+            out_mu[g, c] = means[groups[g], c] + mean_d[g, c]
+        out_mu[g, 2] = _wrap(out_mu[g, 2])
+    out_P = np.zeros((G, 3, 3))
+    out_beta = np.zeros(G)
+    dd = np.empty(3)
+    for m in range(means.shape[0]):
+        g = inv[m]
+        dd[0] = means[m, 0] - out_mu[g, 0]
+        dd[1] = means[m, 1] - out_mu[g, 1]
+        dd[2] = _wrap(means[m, 2] - out_mu[g, 2])
+        for a in range(3):
+            for b in range(3):
+                out_P[g, a, b] += wn[m] * (covs[m, a, b] + dd[a] * dd[b])
+        out_beta[g] += wn[m] * beta[m]
+    for g in range(G):  # symmetrised as 0.5 (P + P^T); the diagonal is unchanged by it
+        for a in range(3):
+            for b in range(a + 1, 3):
+                v = 0.5 * (out_P[g, a, b] + out_P[g, b, a])
+                out_P[g, a, b] = v
+                out_P[g, b, a] = v
+    return out_mu, out_P, out_beta
+
+
+@njit(inline="always")
+def _wrap(a):
+    return a - TWO_PI * np.floor((a + np.pi) / TWO_PI)
 
 
 def _quad_inv_3x3(S, r):

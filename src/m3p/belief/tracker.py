@@ -70,7 +70,10 @@ class MultiHypothesisTracker:
         info = StepInfo(pruned=[int(i) for i in belief.ids[~keep]], n_matched=aux["n_match"][0],
                         n_predicted=aux["n_pred"][0], inconsistent=bool(aux["inconsistent"][0]),
                         max_loglik=float(aux["max_loglik"][0]), unexplained=aux["unexplained"][0])
-        mu, P, l, bt, mid = means[0, keep], covs[0, keep], lw[0, keep], beta[0, keep], belief.ids[keep]
+        if keep.all():  # (a dense prior's first scans: no copies of millions of modes)
+            mu, P, l, bt, mid = means[0], covs[0], lw[0], beta[0], belief.ids
+        else:
+            mu, P, l, bt, mid = means[0, keep], covs[0, keep], lw[0, keep], beta[0, keep], belief.ids[keep]
         if merge:
             mu, P, l, bt, mid, info.merged = merge_modes(mu, P, l, bt, self.cfg.merge_mahalanobis, mid)
         if misses is not None:  # back to mode ids, the accounts of pruned and merged-away modes closed
@@ -80,22 +83,27 @@ class MultiHypothesisTracker:
 
     def _step_chunked(self, belief, u, det, temper, dt):
         """step_batch over a very large belief (a dense prior) in chunks of STEP_CHUNK modes,
-        so that memory stays bounded; the weights are normalised and pruned over the whole
-        belief afterwards, exactly as one batch would."""
+        written into arrays of the whole belief, so that memory stays bounded; the weights are
+        normalised and pruned over the whole belief afterwards, exactly as one batch would."""
         M = len(belief)
-        parts = []
+        means, covs = np.empty((1, M, 3)), np.empty((1, M, 3, 3))
+        log_w, beta = np.empty((1, M)), np.empty((1, M))
+        aux = {"n_pred": np.empty((1, M), dtype=np.int64), "n_match": np.empty((1, M), dtype=np.int64),
+               "unexplained": np.empty((1, M))}
+        max_ll = []
         for s in range(0, M, STEP_CHUNK):
             k = slice(s, min(M, s + STEP_CHUNK))
-            parts.append(self.step_batch(
+            part = self.step_batch(
                 belief.means[None, k], belief.covs[None, k], belief.log_weights[None, k], belief.beta[None, k],
                 np.ones((1, k.stop - k.start), dtype=bool), np.asarray(u, dtype=float)[None], det.ids[None, :],
-                det.z[None], temper=temper, dt=dt, finish=False))
-        cat = lambda i: np.concatenate([p[i] for p in parts], axis=1)  # noqa: E731
-        means, covs, log_w, beta = cat(0), cat(1), cat(2), cat(3)
-        alive = np.ones((1, M), dtype=bool)
-        log_w, alive = self._normalise_and_prune(log_w, alive)
-        aux = {k: np.concatenate([p[5][k] for p in parts], axis=1) for k in ("n_pred", "n_match", "unexplained")}
-        aux["max_loglik"] = np.max([p[5]["max_loglik"] for p in parts], axis=0)
+                det.z[None], temper=temper, dt=dt, finish=False)
+            means[:, k], covs[:, k], log_w[:, k], beta[:, k] = part[:4]
+            for key in ("n_pred", "n_match", "unexplained"):
+                aux[key][:, k] = part[5][key]
+            max_ll.append(part[5]["max_loglik"])
+            del part
+        log_w, alive = self._normalise_and_prune(log_w, np.ones((1, M), dtype=bool))
+        aux["max_loglik"] = np.max(max_ll, axis=0)
         n_det = (det.ids >= 0).sum()
         aux["inconsistent"] = np.array([n_det >= 2 and aux["n_match"].max(initial=0) == 0])
         aux["misses"] = None
