@@ -181,3 +181,21 @@ def test_office_mirror_modes_get_a_target_that_tells_them_apart(cfg):
     for tl in t:
         assert tl and tl[0].confusion == 0.0, [x.confusion for x in tl]
         assert len(s.observe(tl[0].pose)) > 0
+
+
+def test_a_prior_over_its_budget_is_sampled_coarser_and_still_finds_every_room(maze, cfg):
+    """Memory bound of a large floor (``init.max_prior_modes``), tried on the maze with a budget
+    of a fifth of its prior (step 0.05 -> 0.11 m)."""
+    from m3p.belief.initial import dense_prior
+
+    full = dense_prior(maze, cfg.init)
+    small_cfg = dataclasses.replace(cfg, init=dataclasses.replace(cfg.init, max_prior_modes=len(full) // 5))
+    small = dense_prior(maze, small_cfg.init)
+    assert 0.8 * len(full) // 5 <= len(small) <= len(full) // 5
+    grow = np.sqrt(small.covs[0, 0, 0] / full.covs[0, 0, 0])
+    assert 2.0 < grow < 2.6 and np.isclose(small.covs[0, 2, 2], full.covs[0, 2, 2])
+    for seed in range(4):
+        b, truth = _settle(maze, small_cfg, np.array([0.38, 3.1, 1.57]), seed)
+        assert _rooms(b) == 8, f"replay: seed {seed} with init.max_prior_modes={len(full) // 5}"
+        e, h = _nearest(b, truth)
+        assert e < 0.1 and h < 0.1, f"seed {seed}: nearest mode {e:.3f} m, {h:.3f} rad off"

@@ -200,6 +200,10 @@ class InitConfig(_Validated):
     """Global initialization (paper V-B, "To estimate b_0")."""
 
     position_step: float = 0.05  # m between sampled positions
+    # memory bound: a prior of more modes than this (a floor of several hundred m^2) is sampled
+    # with a position step grown by sqrt(modes / max_prior_modes), position_std growing with it
+    # (its first scan holds about 0.5 kB per prior mode at its peak)
+    max_prior_modes: int = 1_200_000
     heading_count: int = 16  # sampled headings per position
     position_std: float = 0.05  # m, initial std of each mode
     heading_std: float = math.radians(12.0)  # rad
@@ -220,6 +224,7 @@ class InitConfig(_Validated):
     SECTION = "init"
     RANGES = {
         "position_step": dict(lo=0, lo_open=True),
+        "max_prior_modes": dict(lo=1, integer=True),
         "heading_count": dict(lo=1, integer=True),
         "position_std": dict(lo=0, lo_open=True),
         "heading_std": dict(lo=0, lo_open=True),
