@@ -87,11 +87,11 @@ class LandmarkSensor:
             self._occ_idx = np.full((L, 1), len(occ), dtype=np.int64)
             self._tmin = self._tmax = self._pvs = None
             return
-        near = point_segment_distance(self.lm_xy, occ) <= self._reach  # (L, K)
-        kmax = max(1, int(near.sum(axis=1).max()))
+        near = [np.flatnonzero(point_segment_distance(self.lm_xy[s:s + 256], occ)[k] <= self._reach)
+                for s in range(0, L, 256) for k in range(min(256, L - s))]  # (in chunks: L x K on a floor)
+        kmax = max(1, max(len(k) for k in near))
         idx = np.full((L, kmax), len(occ), dtype=np.int64)
-        for l in range(L):  # one-off, at construction
-            k = np.flatnonzero(near[l])
+        for l, k in enumerate(near):  # one-off, at construction
             idx[l, :len(k)] = k
         self._occ_idx = idx
         key = cache_key("polar-v2", self.world.content_hash(), self._reach, self.N_BINS, self.PVS_CELL)
@@ -130,14 +130,18 @@ class LandmarkSensor:
         c = self.PVS_CELL
         nx = max(1, int(np.ceil((b[2] - b[0]) / c)))
         ny = max(1, int(np.ceil((b[3] - b[1]) / c)))
-        gx, gy = np.meshgrid(b[0] + c * np.arange(nx), b[1] + c * np.arange(ny), indexing="ij")
-        x0, y0 = gx.ravel(), gy.ravel()  # cell lower corners, cell index = ix * ny + iy
-        corners = np.stack([np.stack([x0 + ox, y0 + oy], -1) for ox in (0, c) for oy in (0, c)], 1)
         nb = self.N_BINS
         L = len(self.lm_xy)
-        may = np.zeros((len(x0), L), dtype=bool)
-        for l in range(L):  # one-off precompute, vectorised over cells
+        reach_cells = int(np.ceil(self._reach / c)) + 1
+        cells, lms = [], []
+        for l in range(L):  # one-off precompute, vectorised over the cells within reach of l
             lx, ly = self.lm_xy[l]
+            jx = np.arange(max(0, int((lx - b[0]) / c) - reach_cells), min(nx, int((lx - b[0]) / c) + reach_cells + 1))
+            jy = np.arange(max(0, int((ly - b[1]) / c) - reach_cells), min(ny, int((ly - b[1]) / c) + reach_cells + 1))
+            gx, gy = np.meshgrid(jx, jy, indexing="ij")
+            cell = (gx * ny + gy).ravel()  # cell index = ix * ny + iy
+            x0, y0 = b[0] + c * gx.ravel(), b[1] + c * gy.ravel()  # cell lower corners
+            corners = np.stack([np.stack([x0 + ox, y0 + oy], -1) for ox in (0, c) for oy in (0, c)], 1)
             ddx = np.maximum(np.maximum(x0 - lx, 0.0), lx - (x0 + c))
             ddy = np.maximum(np.maximum(y0 - ly, 0.0), ly - (y0 + c))
             dmin = np.hypot(ddx, ddy)
@@ -148,11 +152,16 @@ class LandmarkSensor:
             lo_m = np.mod(lo, nb)
             hi_m = lo_m + (hi - lo)  # in [0, 2 nb): the doubled row below covers the wrap
             best = _range_max(np.concatenate([tmax[l], tmax[l]]), lo_m, np.minimum(hi_m, 2 * nb - 1))
-            may[:, l] = (dmin <= self._reach) & ((dmin == 0.0) | (dmin <= best + 1e-6))
-        kc = max(1, int(may.sum(axis=1).max()))
-        pvs = np.full((len(x0), kc), L, dtype=np.int32)
-        cell, lm = np.nonzero(may)
-        counts = np.bincount(cell, minlength=len(x0))
+            may = (dmin <= self._reach) & ((dmin == 0.0) | (dmin <= best + 1e-6))
+            cells.append(cell[may])
+            lms.append(np.full(int(may.sum()), l))
+        cell = np.concatenate(cells) if cells else np.zeros(0, dtype=np.int64)
+        lm = np.concatenate(lms) if lms else np.zeros(0, dtype=np.int64)
+        order = np.lexsort((lm, cell))  # by cell, then ascending landmark
+        cell, lm = cell[order], lm[order]
+        counts = np.bincount(cell, minlength=nx * ny)
+        kc = max(1, int(counts.max(initial=0)))
+        pvs = np.full((nx * ny, kc), L, dtype=np.int32)
         slot = np.arange(len(cell)) - np.repeat(np.cumsum(counts) - counts, counts)
         pvs[cell, slot] = lm
         return pvs, (nx, ny)
