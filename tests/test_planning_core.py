@@ -165,3 +165,17 @@ def test_a_belief_wider_than_max_planning_modes_is_planned_on_its_heaviest_modes
     heaviest = set(b.ids[np.argsort(-b.log_weights)[:4]].tolist())
     assert d.candidates and not d.fallback and d.n_modes == 12
     assert {c.mode_id for c in d.candidates} <= heaviest
+
+
+def test_the_scaling_beliefs_put_their_modes_in_free_look_alike_places():
+    from m3p.scaling import growth, mode_means
+    from m3p.world.generate import rooms_world
+    from m3p.world.loader import world_from_dict
+
+    d = rooms_world(8, 8, seed=0)
+    w = world_from_dict(d)
+    for n in (8, 32, 128, 512):
+        m = mode_means(d["start_pose"], n)
+        assert m.shape == (n, 3) and not w.in_collision(m[:, :2], margin=0.05).any()
+        assert len(np.unique(np.round(m, 6), axis=0)) == n  # n distinct hypotheses
+    assert abs(growth([8, 32, 128], [0.1, 1.6, 25.6]) - 2.0) < 1e-9

@@ -4,7 +4,7 @@
                 [--p-miss P] [--false-positive-rate R] [--noise-scale K]
                 [--kidnap-at T --kidnap-to X Y THETA] [--out DIR] [--json] [--no-animation]
   m3p demo      the maze from the authors' kidnapped pose (3.4, 0.6, -1.57), figures in runs/demo
-  m3p worlds | m3p show WORLD --out FILE.png | m3p perf [--json]
+  m3p worlds | m3p show WORLD --out FILE.png | m3p perf [--json] [--scaling]
 
 Exit status: 0 for a completed episode (localized or not), 2 for bad input, with a short
 message whose last line names the file, field and problem.
@@ -218,6 +218,9 @@ def build_parser():
     f = sub.add_parser("perf", help="speed benchmarks (medians), as JSON with --json")
     f.add_argument("--json", action="store_true", help="print the figures as one JSON line")
     f.add_argument("--repeats", type=int, default=3, help="repeats per figure, the median is printed (default 3)")
+    f.add_argument("--scaling", action="store_true",
+                   help="instead: replan time and memory against live modes (8-512) and initialization time "
+                        "against free area (10-1,000 m^2), each point once in a fresh process (about 10 min)")
     return p
 
 
@@ -260,6 +263,12 @@ def _dispatch(args):
 
         draw_world(world, _writable_file(args.out, (".png", ".pdf", ".svg")))
         print(f"wrote {args.out}")
+        return 0
+    if args.cmd == "perf" and args.scaling:
+        from .scaling import run_scaling, scaling_markdown
+
+        res = run_scaling(log=lambda s: print(s, file=sys.stderr, flush=True))
+        print(json.dumps(res) if args.json else scaling_markdown(res))
         return 0
     if args.cmd == "perf":
         from .perf import run_perf
