@@ -132,3 +132,15 @@ def test_the_sequential_greedy_merge_equals_the_rounds():
         heavy, light = np.where(rank[a] < rank[b], a, b), np.where(rank[a] < rank[b], b, a)
         np.testing.assert_array_equal(_greedy_owner(M, heavy, light, order, rank),
                                       _greedy_owner_rounds(M, heavy, light, order, rank))
+
+
+def test_the_visible_pairs_without_observations_are_those_of_visible(building):
+    for world in _worlds(building):
+        sensor = LandmarkSensor(world)
+        poses = world.sample_free(2000, rng=np.random.default_rng(6))
+        n, l, _ = sensor.visible(poses)
+        for kernel in (True, False):
+            sensor.use_kernel = kernel
+            a, b = sensor.visible_pairs(poses)
+            np.testing.assert_array_equal(a, n)
+            np.testing.assert_array_equal(b, l)

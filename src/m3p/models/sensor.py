@@ -214,6 +214,11 @@ class LandmarkSensor:
         n, l, z, _ = self._visible(poses, range_margin, bearing_margin, None, chunk)
         return n, l, z
 
+    def visible_pairs(self, poses):
+        """(pose_idx, lm_idx) of every visible pair: :meth:`visible` without the observations."""
+        n, l, _, _ = self._visible(poses, 0.0, 0.0, None, 4096, bearings=False)
+        return n, l
+
     def visible_soft(self, poses, range_margin: float, bearing_margin: float, shift):
         """As :meth:`visible` with a soft occlusion edge for uncertain poses (``bearing_margin``
         a scalar or one per pose): each pair is also
@@ -222,7 +227,7 @@ class LandmarkSensor:
         shifted point it is seen from; pairs seen from none are left out."""
         return self._visible(poses, range_margin, bearing_margin, np.asarray(shift, dtype=float), 4096)
 
-    def _visible(self, poses, range_margin, bearing_margin, shift, chunk):
+    def _visible(self, poses, range_margin, bearing_margin, shift, chunk, bearings: bool = True):
         poses = np.atleast_2d(np.asarray(poses, dtype=float))
         out_n, out_l, out_z, out_c = [], [], [], []
         rmax = self.cfg.max_range + range_margin
@@ -234,7 +239,8 @@ class LandmarkSensor:
             use_pvs, cell = self._pvs_cells(poses, rmax, chunk)
             return visibility_kernel.visible_pairs(
                 poses, rmax, fov, shift, use_pvs, cell, self._pvs_or_empty, self.lm_xy, self._facing, self._normal,
-                self._cos_incidence, self._tmin, self._tmax, self.N_BINS, self._segs, self._occ_idx, self._tol)
+                self._cos_incidence, self._tmin, self._tmax, self.N_BINS, self._segs, self._occ_idx, self._tol,
+                bearings=bearings)
         for s in range(0, len(poses), chunk):
             p = poses[s:s + chunk]
             n, l, dx, dy, r2 = self._in_range(p, rmax)

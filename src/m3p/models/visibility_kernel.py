@@ -72,12 +72,18 @@ def _pose_pairs(i, p, rmax2, fov, shift, soft, lm_row, lm_xy, facing, normal, co
     """The visible pairs of pose i (landmarks lm_row, in order), written from ``start``;
     returns their count."""
     px, py, pth = p[i, 0], p[i, 1], p[i, 2]
+    # a cheap, conservative field-of-view test first (no arctan2 for the many landmarks well
+    # outside a narrow field of view): |across| > tan(fov) along, with a 1e-9 rad margin
+    narrow = fov[i] < 1.5
+    c, s, tan_f = math.cos(pth), math.sin(pth), math.tan(min(fov[i], 1.5))
     n_out = 0
     for j in range(lm_row.shape[0]):
         l = lm_row[j]
         dx, dy = lm_xy[l, 0] - px, lm_xy[l, 1] - py
         r2 = dx * dx + dy * dy
         if not r2 <= rmax2:
+            continue
+        if narrow and abs(dy * c - dx * s) > tan_f * (dx * c + dy * s) + 1e-9 * math.sqrt(r2):
             continue
         b = _wrap(math.atan2(dy, dx) - pth)
         if not abs(b) <= fov[i]:
@@ -153,10 +159,10 @@ def _row(i, use_pvs, cell, pvs, n_lm, every):
 
 
 def visible_pairs(poses, rmax: float, fov, shift, use_pvs, cell, pvs, lm_xy, facing, normal, cos_inc: float,
-                  tmin, tmax, n_bins: int, segs, occ_idx, tol: float, end_eps: float = 1e-9):
+                  tmin, tmax, n_bins: int, segs, occ_idx, tol: float, end_eps: float = 1e-9, bearings: bool = True):
     """The compiled visibility of :class:`~m3p.models.sensor.LandmarkSensor` (see its
     ``_visible``): poses (N, 3), fov (N,), shift (N,) or None (hard edge). Returns
-    (pose_idx, lm_idx, z (P, 2), clear (P,))."""
+    (pose_idx, lm_idx, z (P, 2), clear (P,)); z is None without ``bearings``."""
     soft = shift is not None
     shift = np.zeros(len(poses)) if shift is None else np.ascontiguousarray(shift, dtype=float)
     f32 = np.zeros((0, 1), dtype=np.float32)
@@ -166,6 +172,8 @@ def visible_pairs(poses, rmax: float, fov, shift, use_pvs, cell, pvs, lm_xy, fac
         use_pvs, cell, pvs, len(lm_xy), lm_xy, facing, normal, float(cos_inc),
         f32 if tmin is None else tmin, f32 if tmax is None else tmax, int(n_bins), segs, occ_idx,
         float(end_eps), float(tol))
+    if not bearings:
+        return n, l, None, c
     # the bearings again with numpy's arctan2, whose last bit can differ from the compiled one:
     # the same bearings as the numpy path, so that replacing it changes no episode
     b = wrap_angle(np.arctan2(dy, dx) - poses[n, 2])

@@ -94,7 +94,7 @@ def _id_keys(sensor):
 
 def _signatures(sensor, poses, keys):
     """(N,) a hash of the multiset of ids each pose sees (0 for none)."""
-    n, l, _ = sensor.visible(poses)
+    n, l = sensor.visible_pairs(poses)
     out = np.zeros(len(poses), dtype=np.uint64)
     np.add.at(out, n, keys[l])  # wrapping uint64 sums: a multiset hash
     return out

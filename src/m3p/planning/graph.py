@@ -35,7 +35,7 @@ class UniquenessGraph:
 
 def id_incidence(sensor, poses, id_values) -> sp.csr_matrix:
     """Binary (N, I) matrix: pose n sees some landmark with id id_values[i]."""
-    n, l, _ = sensor.visible(poses)
+    n, l = sensor.visible_pairs(poses)
     return incidence_matrix(n, sensor.lm_ids[l], len(poses), id_values)
 
 
