@@ -87,8 +87,9 @@ class LandmarkSensor:
             self._occ_idx = np.full((L, 1), len(occ), dtype=np.int64)
             self._tmin = self._tmax = self._pvs = None
             return
-        near = [np.flatnonzero(point_segment_distance(self.lm_xy[s:s + 256], occ)[k] <= self._reach)
-                for s in range(0, L, 256) for k in range(min(256, L - s))]  # (in chunks: L x K on a floor)
+        near = []  # edges within reach of each landmark, in chunks of landmarks (L x K on a floor)
+        for s in range(0, L, 256):
+            near += [np.flatnonzero(row) for row in point_segment_distance(self.lm_xy[s:s + 256], occ) <= self._reach]
         kmax = max(1, max(len(k) for k in near))
         idx = np.full((L, kmax), len(occ), dtype=np.int64)
         for l, k in enumerate(near):  # one-off, at construction
