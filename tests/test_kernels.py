@@ -144,3 +144,12 @@ def test_the_visible_pairs_without_observations_are_those_of_visible(building):
             a, b = sensor.visible_pairs(poses)
             np.testing.assert_array_equal(a, n)
             np.testing.assert_array_equal(b, l)
+
+
+def test_the_tiled_clearance_grid_equals_every_point_against_every_wall(building):
+    for world in _worlds(building) + [load_world("four-rooms")]:
+        b, res = world.bounds, 0.03
+        xs, ys = b[0] + (np.arange(int(np.ceil((b[2] - b[0]) / res))) + 0.5) * res, b[1] + (np.arange(int(np.ceil((b[3] - b[1]) / res))) + 0.5) * res
+        gx, gy = np.meshgrid(xs, ys, indexing="ij")
+        tiled = world._clearance_tiles(gx, gy, res, tile=17)
+        np.testing.assert_array_equal(tiled, world.clearance(np.column_stack([gx.ravel(), gy.ravel()])).reshape(gx.shape))

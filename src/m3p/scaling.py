@@ -30,6 +30,29 @@ def _peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def _reset_peak() -> bool:
+    """Reset the process's peak resident memory (Linux: VmHWM), so that a later
+    :func:`_window_peak_mb` reads the peak of what ran in between."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def _window_peak_mb():
+    """Peak resident memory (MB) since :func:`_reset_peak`, or None where /proc has none."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return None
+
+
 def mode_means(start, n: int, rows: int = 8, cols: int = 8) -> np.ndarray:
     """n poses in the rooms of rooms_world(rows, cols): the start pose's place in n rooms spread
     over the floor, or in every room at n / rooms places (offsets of 0.15 m, four headings)."""
@@ -58,11 +81,12 @@ def _replan_point(n_modes: int) -> dict:
     ctx.graph
     means = mode_means(d["start_pose"], n_modes)
     b = GaussianMixtureBelief.uniform(means, np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2]))
-    before = _peak_mb()
-    dec = M3PPlanner(ctx).plan(b, rng=np.random.default_rng(2))
+    planner = M3PPlanner(ctx)
+    reset = _reset_peak()
+    dec = planner.plan(b, rng=np.random.default_rng(2))
     return {"modes": n_modes, "planned": min(n_modes, cfg.planner.max_planning_modes), "replan_s": dec.wall_s,
             "candidates": len(dec.candidates), "estimated": bool(dec.estimated), "fallback": dec.fallback,
-            "peak_mb": _peak_mb(), "before_mb": before}
+            "replan_peak_mb": _window_peak_mb() if reset else None, "peak_mb": _peak_mb()}
 
 
 def _init_point(rows: int, cols: int) -> dict:
@@ -110,7 +134,7 @@ def run_scaling(log=lambda s: None) -> dict:
         replans.append(_isolated(_replan_point, m))
         r = replans[-1]
         log(f"replan {m} modes (planned on {r['planned']}): {r['replan_s']:.2f} s, {r['candidates']} candidates"
-            f"{', estimated' if r['estimated'] else ''}, peak {r['peak_mb']:.0f} MB")
+            f"{', estimated' if r['estimated'] else ''}, {r['replan_peak_mb'] or 0:.0f} MB resident during it")
     inits = []
     for rows, cols in INIT_ROOMS:
         inits.append(_isolated(_init_point, rows, cols))
@@ -120,6 +144,8 @@ def run_scaling(log=lambda s: None) -> dict:
     fits = {
         "replan_s_vs_modes": growth([r["modes"] for r in replans], [r["replan_s"] for r in replans]),
         "replan_s_vs_modes_up_to_planned": growth([r["modes"] for r in replans[:2]], [r["replan_s"] for r in replans[:2]]),
+        "replan_peak_mb_vs_modes": (growth([r["modes"] for r in replans], [r["replan_peak_mb"] for r in replans])
+                                    if all(r["replan_peak_mb"] for r in replans) else None),
         "init_s_vs_area": growth([r["free_area_m2"] for r in inits], [r["init_s"] for r in inits]),
         "precompute_s_vs_area": growth([r["free_area_m2"] for r in inits], [r["precompute_s"] for r in inits]),
         "peak_mb_vs_area": growth([r["free_area_m2"] for r in inits], [r["peak_mb"] for r in inits]),
@@ -130,13 +156,17 @@ def run_scaling(log=lambda s: None) -> dict:
 def scaling_markdown(res: dict) -> str:
     """The two tables and the fits, as README.md and docs/results.md show them."""
     g = res["growth"]
-    lines = ["| live modes | planned on | candidates | scored by | replan s | peak MB |", "|---|---|---|---|---|---|"]
+    lines = ["| live modes | planned on | candidates | scored by | replan s | resident MB during the replan |",
+             "|---|---|---|---|---|---|"]
     for r in res["replan"]:
+        mb = "n/a" if r["replan_peak_mb"] is None else f"{r['replan_peak_mb']:.0f}"
         lines.append(f"| {r['modes']} | {r['planned']} | {r['candidates']} | {'counting' if r['estimated'] else 'rollouts'} "
-                     f"| {r['replan_s']:.2f} | {r['peak_mb']:.0f} |")
+                     f"| {r['replan_s']:.2f} | {mb} |")
     lines += ["", f"Replan time grows as modes^{g['replan_s_vs_modes_up_to_planned']:.2f} from 8 to 32 modes and "
               f"modes^{g['replan_s_vs_modes']:.2f} over 8-512 (the planner works on the heaviest "
-              f"{res['replan'][-1]['planned']}).", "",
+              f"{res['replan'][-1]['planned']})"
+              + (f"; resident memory as modes^{g['replan_peak_mb_vs_modes']:.2f}." if g["replan_peak_mb_vs_modes"] else ".")
+              , "",
               "| rooms | free area m^2 | markers | precompute s | prior modes | initialization s | modes left | peak MB |",
               "|---|---|---|---|---|---|---|---|"]
     for r in res["init"]:

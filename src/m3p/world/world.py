@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import MotionConfig, SensorConfig
-from ..geometry import nearest_segment_distance, points_in_polygon, polygon_edges
+from ..geometry import nearest_segment_distance, point_segment_distance, points_in_polygon, polygon_edges
 from .occupancy import OccupancyGrid
 
 
@@ -87,7 +87,12 @@ class World:
         """Exact distance (N,) from each point to the nearest wall, obstacle edge or bound;
         negative inside a solid obstacle or outside the bounds."""
         pts = np.atleast_2d(np.asarray(points, dtype=float))[:, :2]
-        d = nearest_segment_distance(pts, self.colliders)
+        return self._clearance(pts, self.colliders)
+
+    def _clearance(self, pts, colliders):
+        """:meth:`clearance` with the nearest-edge search over ``colliders`` only (the caller
+        guarantees the nearest collider of every point is among them)."""
+        d = nearest_segment_distance(pts, colliders)
         b = self.bounds
         outside = (pts[:, 0] < b[0]) | (pts[:, 0] > b[2]) | (pts[:, 1] < b[1]) | (pts[:, 1] > b[3])
         for poly in self.obstacles:
@@ -128,12 +133,26 @@ class World:
             xs = b[0] + (np.arange(nx) + 0.5) * resolution
             ys = b[1] + (np.arange(ny) + 0.5) * resolution
             gx, gy = np.meshgrid(xs, ys, indexing="ij")
-            pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
-            out = np.empty(len(pts))
-            for s in range(0, len(pts), 20000):
-                out[s:s + 20000] = self.clearance(pts[s:s + 20000])
-            self._grid_cache[key] = out.reshape(nx, ny)
+            self._grid_cache[key] = self._clearance_tiles(gx, gy, resolution)
         return self._grid_cache[key], self.bounds[:2].copy(), float(resolution)
+
+    def _clearance_tiles(self, gx, gy, resolution, tile: int = 50):
+        """Exact clearance at grid points, tile by tile (tile x tile cells), each tile against
+        the colliders that can be nearest to one of its points: those whose distance to the
+        tile's centre is within a tile diagonal of the nearest one's (a point is at most half a
+        diagonal from the centre). O(cells) on a floor with walls everywhere, not cells x walls."""
+        nx, ny = gx.shape
+        out = np.empty((nx, ny))
+        half_diag = 0.5 * tile * resolution * np.sqrt(2.0)
+        for i in range(0, nx, tile):
+            for j in range(0, ny, tile):
+                px, py = gx[i:i + tile, j:j + tile], gy[i:i + tile, j:j + tile]
+                centre = np.array([[0.5 * (px.min() + px.max()), 0.5 * (py.min() + py.max())]])
+                dc = point_segment_distance(centre, self.colliders)[0]
+                near = self.colliders[dc <= dc.min() + 2.0 * half_diag + 1e-9]
+                pts = np.column_stack([px.ravel(), py.ravel()])
+                out[i:i + tile, j:j + tile] = self._clearance(pts, near).reshape(px.shape)
+        return out
 
     def free_mask_grid(self, resolution: float, margin: float = 0.0):
         """Conservative free-space grid: True where every point of the cell is collision free."""
