@@ -153,3 +153,26 @@ def test_the_tiled_clearance_grid_equals_every_point_against_every_wall(building
         gx, gy = np.meshgrid(xs, ys, indexing="ij")
         tiled = world._clearance_tiles(gx, gy, res, tile=17)
         np.testing.assert_array_equal(tiled, world.clearance(np.column_stack([gx.ravel(), gy.ravel()])).reshape(gx.shape))
+
+
+def test_the_grid_graph_is_the_canonical_matrix_of_its_edges():
+    import scipy.sparse as sp
+
+    from m3p.planning.paths import grid_graph
+
+    free = np.random.default_rng(7).random((37, 23)) < 0.7
+    nx, ny = free.shape
+    rows, cols, wts = [], [], []
+    for ix in range(nx):  # every edge, one by one
+        for iy in range(ny):
+            for dx in (-1, 0, 1):
+                for dy in (-1, 0, 1):
+                    jx, jy = ix + dx, iy + dy
+                    if (dx or dy) and 0 <= jx < nx and 0 <= jy < ny and free[ix, iy] and free[jx, jy]:
+                        rows.append(ix * ny + iy)
+                        cols.append(jx * ny + jy)
+                        wts.append(0.02 * np.hypot(dx, dy))
+    ref = sp.csr_matrix((wts, (rows, cols)), shape=(nx * ny, nx * ny))
+    g = grid_graph(free, 0.02)
+    for a, b in ((g.indptr, ref.indptr), (g.indices, ref.indices), (g.data, ref.data)):
+        np.testing.assert_array_equal(a, b)

@@ -112,12 +112,12 @@ class LandmarkSensor:
         phi = -np.pi + np.arange(2 * nb + 1) * (np.pi / nb)  # edges and centres, interleaved
         dirs = np.stack([np.cos(phi), np.sin(phi)], axis=-1)
         L = len(self.lm_xy)
-        t = np.empty((L, len(phi)))
+        tmin, tmax = np.empty((L, nb), dtype=np.float32), np.empty((L, nb), dtype=np.float32)
         for l in range(L):  # one-off precompute, vectorised over rays and edges
-            t[l] = _ray_cast(self.lm_xy[l], dirs, self._segs[self._occ_idx[l]], self._reach, self._tol)
-        a, c, b = t[:, 0:-1:2], t[:, 1::2], t[:, 2::2]
-        tmin = np.minimum(np.minimum(a, b), c).astype(np.float32)
-        tmax = np.maximum(np.maximum(a, b), c).astype(np.float32)
+            t = _ray_cast(self.lm_xy[l], dirs, self._segs[self._occ_idx[l]], self._reach, self._tol)
+            a, c, b = t[0:-1:2], t[1::2], t[2::2]
+            tmin[l] = np.minimum(np.minimum(a, b), c)
+            tmax[l] = np.maximum(np.maximum(a, b), c)
         pvs, shape = self._build_pvs(tmax)
         return {"tmin": tmin, "tmax": tmax, "pvs": pvs, "pvs_shape": np.array(shape)}
 

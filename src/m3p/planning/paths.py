@@ -224,31 +224,41 @@ def path_length(pts) -> float:
     return float(np.hypot(*np.diff(pts, axis=0).T).sum()) if len(pts) > 1 else 0.0
 
 
+NEIGHBOURS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))  # by column index
+
+
+def grid_graph(free, res: float):
+    """The 8-connected graph of the free cells (cell index ix * ny + iy; an edge where both
+    cells are free, weighted by its length) as a canonical CSR matrix: columns ascending in
+    every row, the form scipy gives a COO matrix after summing duplicates, built row by row
+    without the COO triplets (on a 1,000 m^2 floor at 2 cm they took 1 GB)."""
+    import scipy.sparse as sp
+
+    nx, ny = free.shape
+    N = nx * ny
+    itype = np.int32 if 8 * N < 2**31 else np.int64  # scipy's choice for this size
+    cols = np.full((nx, ny, len(NEIGHBOURS)), -1, dtype=itype)
+    wts = np.array([res * np.hypot(dx, dy) for dx, dy in NEIGHBOURS])
+    idx = np.arange(N, dtype=itype).reshape(nx, ny)
+    for k, (dx, dy) in enumerate(NEIGHBOURS):
+        a = (slice(max(0, -dx), nx - max(0, dx)), slice(max(0, -dy), ny - max(0, dy)))
+        b = (slice(max(0, dx), nx - max(0, -dx)), slice(max(0, dy), ny - max(0, -dy)))
+        cols[a + (k,)] = np.where(free[a] & free[b], idx[b], -1)
+    cols = cols.reshape(N, len(NEIGHBOURS))
+    ok = cols >= 0
+    indptr = np.zeros(N + 1, dtype=itype)
+    np.cumsum(ok.sum(axis=1), out=indptr[1:])
+    data = np.broadcast_to(wts, ok.shape)[ok]
+    return sp.csr_matrix((data, cols[ok], indptr), shape=(N, N))
+
+
 class GridPlanner:
     """Shortest 8-connected paths over the free grid (scipy.sparse.csgraph.dijkstra), then
     shortcut. One Dijkstra per start gives the path and its length to every goal at once."""
 
     def __init__(self, grid: FreeGrid):
-        import scipy.sparse as sp
-
         self.grid = grid
-        nx, ny = grid.nx, grid.ny
-        idx = np.arange(nx * ny).reshape(nx, ny)
-        free = grid.mask
-        rows, cols, wts = [], [], []
-        for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
-            sx = slice(dx, nx) if dx >= 0 else slice(0, nx + dx)
-            sy = slice(dy, ny) if dy >= 0 else slice(0, ny + dy)
-            ax = slice(0, nx - dx) if dx >= 0 else slice(-dx, nx)
-            ay = slice(0, ny - dy) if dy >= 0 else slice(-dy, ny)
-            a, b = idx[ax, ay], idx[sx, sy]
-            ok = free[ax, ay] & free[sx, sy]
-            rows.append(a[ok])
-            cols.append(b[ok])
-            wts.append(np.full(int(ok.sum()), grid.res * np.hypot(dx, dy)))
-        r, c, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(wts)
-        self.graph = sp.csr_matrix((np.concatenate([w, w]), (np.concatenate([r, c]), np.concatenate([c, r]))),
-                                   shape=(nx * ny, nx * ny))
+        self.graph = grid_graph(grid.mask, grid.res)
 
     def cell(self, xy):
         g = self.grid
