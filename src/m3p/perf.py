@@ -1,7 +1,9 @@
 """Speed benchmarks behind `m3p perf [--json]`: medians over repeats on this machine.
 
-Targets: replan_maze_8_modes_s <= 2.0, init_maze_s <= 5, graph_build_10000_s <= 3,
-belief_step_10000_modes_s <= 0.05, episode_maze_wall_over_sim <= 1.0. The agent's cycle on a
+Targets (the scale issue's, stricter than the first ones in brackets): replan_maze_8_modes_s
+<= 0.2 (2.0), belief_step_10000_modes_s <= 0.02 (0.05), agent_step_track_s <= 0.01,
+replan_rooms64_s and replan_144_modes_s <= 2, init_rooms64_s <= 10, init_maze_s <= 5,
+graph_build_10000_s <= 3, episode_maze_wall_over_sim <= 1.0. The agent's cycle on a
 robot: agent_step_track_s (tracking 8 modes, no replan) and agent_step_replan_s (a cycle that
 replans; agent_step_replan_max_s the worst seen), from the paper's 8-mode belief in the maze.
 Building scale, once each: init_rooms64_s, replan_rooms64_s (rooms 8 x 8) and
