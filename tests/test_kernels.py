@@ -176,3 +176,22 @@ def test_the_grid_graph_is_the_canonical_matrix_of_its_edges():
     g = grid_graph(free, 0.02)
     for a, b in ((g.indptr, ref.indptr), (g.indices, ref.indices), (g.data, ref.data)):
         np.testing.assert_array_equal(a, b)
+
+
+def test_merging_in_slabs_gives_the_merges_of_one_search(monkeypatch):
+    import m3p.belief.mixture as mixture
+
+    rng = np.random.default_rng(8)
+    M = 6000  # clustered, so that many pairs merge, and spread over many slabs
+    centres = np.column_stack([rng.uniform(0, 20, 300), rng.uniform(0, 3, 300), rng.uniform(-np.pi, np.pi, 300)])
+    means = centres[rng.integers(0, 300, M)] + rng.normal(0, [0.03, 0.03, 0.05], (M, 3))
+    means[:, 2] = (means[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    covs = np.broadcast_to(np.diag([0.03 ** 2, 0.03 ** 2, 0.05 ** 2]), (M, 3, 3)).copy()
+    lw, beta = rng.normal(0, 1, M), rng.uniform(0, 1, M)
+    monkeypatch.setattr(mixture, "SLAB_POINTS", 10 ** 9)
+    one = mixture.merge_modes(means, covs, lw, beta, 1.0)
+    monkeypatch.setattr(mixture, "SLAB_POINTS", 250)
+    slabs = mixture.merge_modes(means, covs, lw, beta, 1.0)
+    assert one[5] > 1000  # many merges
+    for a, b in zip(one, slabs):
+        np.testing.assert_array_equal(a, b)

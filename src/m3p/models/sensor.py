@@ -100,9 +100,7 @@ class LandmarkSensor:
         self._tmin, self._tmax = data["tmin"], data["tmax"]
         self._pvs = data["pvs"]
         self._pvs_shape = tuple(int(v) for v in data["pvs_shape"])
-        pad = np.concatenate([self.lm_xy, [[1e9, 1e9]]], axis=0)
-        self._pvs_x = np.ascontiguousarray(pad[self._pvs, 0])  # (cells, Kc): one row gather per pose
-        self._pvs_y = np.ascontiguousarray(pad[self._pvs, 1])
+        self._pvs_xy = None  # the numpy path's (cells, Kc) landmark coordinates, built on its first use
 
     N_BINS = 2048
     PVS_CELL = 0.1  # m, cell of the potentially-visible-set grid
@@ -305,8 +303,11 @@ class LandmarkSensor:
             inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
             if inside.all():
                 cell = (ix * ny + iy).astype(np.int64)
-                dx = self._pvs_x[cell] - p[:, None, 0]  # (N, Kc)
-                dy = self._pvs_y[cell] - p[:, None, 1]
+                if self._pvs_xy is None:  # one row gather per pose (the compiled path reads pvs itself)
+                    pad = np.concatenate([self.lm_xy, [[1e9, 1e9]]], axis=0)
+                    self._pvs_xy = (np.ascontiguousarray(pad[pvs, 0]), np.ascontiguousarray(pad[pvs, 1]))
+                dx = self._pvs_xy[0][cell] - p[:, None, 0]  # (N, Kc)
+                dy = self._pvs_xy[1][cell] - p[:, None, 1]
                 r2 = dx * dx + dy * dy
                 flat = np.flatnonzero(r2 <= rmax * rmax)
                 n = flat // pvs.shape[1]
