@@ -76,16 +76,19 @@ def test_a_search_bounded_by_its_goals_gives_the_unbounded_paths(building):
         gp = GridPlanner(FreeGrid(world, cfg.grid_resolution, cfg.clearance_margin))
         rng = np.random.default_rng(1)
         starts = world.sample_free(6, rng=rng, margin=0.05)
+        cut_short = 0
         for s in starts:
             goals = s[None, :] + np.column_stack([rng.uniform(-1.2, 1.2, (8, 2)), np.zeros(8)])
             goals = goals[gp.grid.free_many(goals)]
             bounded, full = gp.from_start(s, goals), gp.from_start(s)
             reached = np.isfinite(bounded[0])
+            cut_short += int(reached.sum() < np.isfinite(full[0]).sum())
             np.testing.assert_array_equal(bounded[0][reached], full[0][reached])
             np.testing.assert_array_equal(bounded[1][reached], full[1][reached])
             for g in goals:
                 if np.isfinite(full[0][gp.cell(g)]):
                     np.testing.assert_array_equal(gp.path(bounded, g), gp.path(full, g))
+        assert cut_short >= 3, world.source  # the bound does stop the search early
 
 
 def test_the_compiled_clearance_equals_the_numpy_one(building):

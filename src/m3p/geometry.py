@@ -17,6 +17,12 @@ def wrap_angle(a):
     return a - TWO_PI * np.floor((a + np.pi) / TWO_PI)  # floor, not %: 3x faster
 
 
+@njit(inline="always")
+def wrap_scalar(a):
+    """:func:`wrap_angle` of one float, for compiled kernels (the same operations)."""
+    return a - TWO_PI * math.floor((a + math.pi) / TWO_PI)
+
+
 def angle_diff(a, b):
     """a - b wrapped to [-pi, pi): the only way m3p subtracts angles."""
     return wrap_angle(np.asarray(a) - np.asarray(b))

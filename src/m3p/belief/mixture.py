@@ -8,7 +8,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.special import logsumexp
 
-from ..geometry import TWO_PI, pose_residual, wrap_angle
+from ..geometry import TWO_PI, pose_residual, wrap_angle, wrap_scalar
 from ..jit import available as jit_available, njit
 from .misses import MissLedger
 
@@ -249,12 +249,12 @@ def _group_moments(means, covs, beta, groups, inv, wn):
         g, r = inv[m], groups[inv[m]]
         mean_d[g, 0] += wn[m] * (means[m, 0] - means[r, 0])
         mean_d[g, 1] += wn[m] * (means[m, 1] - means[r, 1])
-        mean_d[g, 2] += wn[m] * _wrap(means[m, 2] - means[r, 2])
+        mean_d[g, 2] += wn[m] * wrap_scalar(means[m, 2] - means[r, 2])
     out_mu = np.empty((G, 3))
     for g in range(G):
         for c in range(3):
             out_mu[g, c] = means[groups[g], c] + mean_d[g, c]
-        out_mu[g, 2] = _wrap(out_mu[g, 2])
+        out_mu[g, 2] = wrap_scalar(out_mu[g, 2])
     out_P = np.zeros((G, 3, 3))
     out_beta = np.zeros(G)
     dd = np.empty(3)
@@ -262,7 +262,7 @@ def _group_moments(means, covs, beta, groups, inv, wn):
         g = inv[m]
         dd[0] = means[m, 0] - out_mu[g, 0]
         dd[1] = means[m, 1] - out_mu[g, 1]
-        dd[2] = _wrap(means[m, 2] - out_mu[g, 2])
+        dd[2] = wrap_scalar(means[m, 2] - out_mu[g, 2])
         for a in range(3):
             for b in range(3):
                 out_P[g, a, b] += wn[m] * (covs[m, a, b] + dd[a] * dd[b])
@@ -274,11 +274,6 @@ def _group_moments(means, covs, beta, groups, inv, wn):
                 out_P[g, a, b] = v
                 out_P[g, b, a] = v
     return out_mu, out_P, out_beta
-
-
-@njit(inline="always")
-def _wrap(a):
-    return a - TWO_PI * np.floor((a + np.pi) / TWO_PI)
 
 
 def _quad_inv_3x3(S, r):

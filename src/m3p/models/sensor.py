@@ -15,6 +15,7 @@ import numpy as np
 
 from ..cache import cache_key, load_or_build
 from ..geometry import angle_diff, point_segment_distance, rays_cross, wrap_angle
+from ..jit import available as jit_available
 from . import visibility_kernel
 
 
@@ -57,7 +58,7 @@ class LandmarkSensor:
         self._cos_incidence = float(np.cos(self.cfg.max_incidence))
         self._tol = float(getattr(world, "occlusion_tolerance", 0.0))
         self._build_occluder_index()
-        self.use_kernel = visibility_kernel.available()  # False: the numpy path (the same answers)
+        self.use_kernel = jit_available()  # False: the numpy path (the same answers)
 
     def with_noise_scale(self, k: float):
         """The same sensor (sharing every precomputed array) with noise scaled by k."""
@@ -264,7 +265,7 @@ class LandmarkSensor:
 
     def _pvs_cells(self, poses, rmax, chunk):
         """(use_pvs (N,), cell (N,)): which poses test only their cell's potentially visible
-        set, as :meth:`_in_range` decides it (per chunk of poses: all of them inside the bounds)."""
+        set (per chunk of poses: where all of them are inside the bounds), and their cells."""
         N = len(poses)
         use = np.zeros(N, dtype=bool)
         cell = np.zeros(N, dtype=np.int64)
@@ -295,24 +296,18 @@ class LandmarkSensor:
         and squared range. Poses inside the bounds test only their cell's potentially visible
         set; any other pose tests every landmark."""
         pvs = self._pvs
-        if pvs is not None and rmax <= self._reach:
-            b = self.world.bounds
-            nx, ny = self._pvs_shape
-            ix = np.floor((p[:, 0] - b[0]) / self.PVS_CELL)
-            iy = np.floor((p[:, 1] - b[1]) / self.PVS_CELL)
-            inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-            if inside.all():
-                cell = (ix * ny + iy).astype(np.int64)
-                if self._pvs_xy is None:  # one row gather per pose (the compiled path reads pvs itself)
-                    pad = np.concatenate([self.lm_xy, [[1e9, 1e9]]], axis=0)
-                    self._pvs_xy = (np.ascontiguousarray(pad[pvs, 0]), np.ascontiguousarray(pad[pvs, 1]))
-                dx = self._pvs_xy[0][cell] - p[:, None, 0]  # (N, Kc)
-                dy = self._pvs_xy[1][cell] - p[:, None, 1]
-                r2 = dx * dx + dy * dy
-                flat = np.flatnonzero(r2 <= rmax * rmax)
-                n = flat // pvs.shape[1]
-                l = pvs[cell[n], flat - n * pvs.shape[1]].astype(np.int64)
-                return n, l, dx.ravel()[flat], dy.ravel()[flat], r2.ravel()[flat]
+        use, cell = self._pvs_cells(p, rmax, len(p))
+        if len(p) and use.all():
+            if self._pvs_xy is None:  # one row gather per pose (the compiled path reads pvs itself)
+                pad = np.concatenate([self.lm_xy, [[1e9, 1e9]]], axis=0)
+                self._pvs_xy = (np.ascontiguousarray(pad[pvs, 0]), np.ascontiguousarray(pad[pvs, 1]))
+            dx = self._pvs_xy[0][cell] - p[:, None, 0]  # (N, Kc)
+            dy = self._pvs_xy[1][cell] - p[:, None, 1]
+            r2 = dx * dx + dy * dy
+            flat = np.flatnonzero(r2 <= rmax * rmax)
+            n = flat // pvs.shape[1]
+            l = pvs[cell[n], flat - n * pvs.shape[1]].astype(np.int64)
+            return n, l, dx.ravel()[flat], dy.ravel()[flat], r2.ravel()[flat]
         dx = self.lm_xy[None, :, 0] - p[:, None, 0]
         dy = self.lm_xy[None, :, 1] - p[:, None, 1]
         r2 = dx * dx + dy * dy

@@ -17,16 +17,10 @@ import math
 
 import numpy as np
 
-from ..geometry import wrap_angle
-from ..jit import available, njit
+from ..geometry import TWO_PI, wrap_angle, wrap_scalar
+from ..jit import njit
 
-TWO_PI = 2.0 * math.pi
 UNSURE = np.float32(1e-6)  # the polar map's band (float32, as the numpy path computes it)
-
-
-@njit(inline="always")
-def _wrap(a):
-    return a - TWO_PI * math.floor((a + math.pi) / TWO_PI)
 
 
 @njit
@@ -85,7 +79,7 @@ def _pose_pairs(i, p, rmax2, fov, shift, soft, lm_row, lm_xy, facing, normal, co
             continue
         if narrow and abs(dy * c - dx * s) > tan_f * (dx * c + dy * s) + 1e-9 * math.sqrt(r2):
             continue
-        b = _wrap(math.atan2(dy, dx) - pth)
+        b = wrap_scalar(math.atan2(dy, dx) - pth)
         if not abs(b) <= fov[i]:
             continue
         if facing[l]:

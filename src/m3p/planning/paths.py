@@ -9,9 +9,8 @@ call's result depend on its inputs and seed only, whatever ran before it in the 
 
 from __future__ import annotations
 
-import time
-
 import math
+import time
 
 import numpy as np
 
@@ -279,8 +278,8 @@ class GridPlanner:
 
         With ``goals`` (K, >=2), the search stops at twice the farthest goal's straight-line
         distance plus a metre (far cells then read inf); where some free goal lies beyond that,
-        it runs again to four times that, then unbounded. The cells it reaches get the distances and predecessors of the
-        unbounded search (checked: tests/test_kernels.py)."""
+        it runs again to four times that, then unbounded. The cells it reaches get the distances
+        and predecessors of the unbounded search (checked: tests/test_kernels.py)."""
         from scipy.sparse.csgraph import dijkstra
 
         s = np.asarray(start, dtype=float)[:2]
