@@ -48,6 +48,20 @@ def test_the_compiled_visibility_equals_the_numpy_one(building, soft):
             np.testing.assert_array_equal(a, b)
 
 
+def test_the_compiled_occlusion_test_equals_the_numpy_one(building):
+    # points near landmarks and walls (the polar map's band and the exact test), every landmark
+    for world in _worlds(building):
+        sensor = LandmarkSensor(world)
+        rng = np.random.default_rng(5)
+        lm = rng.integers(0, len(world.landmark_xy), 6000)
+        pts = np.concatenate([world.sample_free(3000, rng=rng)[:, :2],
+                              world.landmark_xy[lm[:3000]] + rng.normal(0, 0.3, (3000, 2))])
+        sensor.use_kernel = True
+        compiled = sensor.occluded(pts, lm)
+        assert 0.05 < compiled.mean() < 0.95
+        np.testing.assert_array_equal(compiled, sensor._occluded(pts, lm))
+
+
 def test_the_compiled_shortcut_keeps_the_numpy_vertices():
     world = load_world("maze")
     grid = FreeGrid(world, 0.02, Config().planner.clearance_margin)

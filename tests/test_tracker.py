@@ -166,7 +166,10 @@ def test_merging_matches_the_sequential_greedy_across_the_seam(seed):
         np.testing.assert_allclose(lwg, np.logaddexp.reduce(lw[owner == g]))
 
 
-def test_a_dense_prior_updated_in_chunks_equals_one_batch(monkeypatch):
+@pytest.mark.parametrize("model", [
+    dict(visibility_model="edges", miss_charge="every_scan", hit_charge="every_scan", gate="chi2"),
+    dict(visibility_model="pose", miss_charge="conditioned", hit_charge="new_information", gate="likelihood")])
+def test_a_dense_prior_updated_in_chunks_equals_one_batch(monkeypatch, model):
     """Large beliefs (the dense prior) are stepped in chunks so memory stays bounded; the
     result must be what one batch gives: same survivors, weights, means and counts."""
     import m3p.belief.tracker as tmod
@@ -176,12 +179,18 @@ def test_a_dense_prior_updated_in_chunks_equals_one_batch(monkeypatch):
 
     w = load_world("four-rooms")
     s = LandmarkSensor(w)
-    tr = MultiHypothesisTracker(UnicycleModel(w.motion), s, TrackerConfig())
+    tr = MultiHypothesisTracker(UnicycleModel(w.motion), s, TrackerConfig(**model))
     prior = dense_prior(w, InitConfig())
-    det = s.observe(w.sample_free(1, rng=np.random.default_rng(4))[0])
+    det = s.observe(w.sample_free(1, rng=np.random.default_rng(1))[0])  # a scan of two landmarks
     whole, info = tr.step(prior, np.zeros(2), det, merge=False)
+    whole2, _ = tr.step(whole, np.zeros(2), det, merge=False)  # a second scan reads the accounts
     monkeypatch.setattr(tmod, "STEP_CHUNK", 997)
     parts, info_c = tr.step(prior, np.zeros(2), det, merge=False)
+    parts2, _ = tr.step(parts, np.zeros(2), det, merge=False)
+    assert np.array_equal(whole2.ids, parts2.ids) and np.allclose(whole2.log_weights, parts2.log_weights, atol=1e-9)
+    if tr.keeps_accounts:
+        assert len(whole.misses) > 0 and np.array_equal(whole.misses.keys, parts.misses.keys)
+        assert np.array_equal(whole.misses.pd, parts.misses.pd)
     assert len(prior) > 20 * 997 and len(whole) > 0
     assert np.array_equal(whole.ids, parts.ids)
     assert np.allclose(whole.log_weights, parts.log_weights, atol=1e-9)

@@ -109,21 +109,45 @@ class TrackerConfig(_Validated):
     gate_prob: float = 0.999  # chi-square(2) gate on the association Mahalanobis distance
     p_detect: float = 0.95  # probability a predicted-visible landmark is detected
     clutter_rate: float = 0.02  # expected unexplained detections per step
-    edge_range: float = 0.06  # m: softness of the range limit, added to the predicted std
-    edge_bearing: float = math.radians(2.0)  # rad: likewise at the field-of-view edge
+    # The evidence model (m3p.belief.visibility; the README's "Evidence"). P(a predicted landmark
+    # is in view): "pose" (each edge's margin - range, field of view, the shadow of a wall's
+    # end - is uncertain by the mode's pose only, H P H^T, and softened by edge_range /
+    # edge_bearing: visibility follows the true geometry, not the noisy measurement) or
+    # "edges" (earlier versions: the range and field-of-view limits softened by the predicted
+    # observation's std, S = H P H^T + R, plus edge_range / edge_bearing; three-point occlusion)
+    visibility_model: str = "pose"
+    # the edges' own softness, charged as independent at every scan: 0 for a sensor whose view
+    # ends sharply (the simulator's); "edges" was built with 0.06 m and 2 degrees
+    edge_range: float = 0.0  # m
+    edge_bearing: float = 0.0  # rad
     # occlusion edges are soft too: a landmark is tested from the mode's mean and from points
     # shifted sideways by 2 position std (at least this, at most 0.1 m); a mode 1 mm from the
     # truth must not call a landmark grazing a wall's end clutter (measured: seed 11 lost so)
     edge_occlusion: float = 0.01  # m
-    # exponent on each scan's likelihood in the weight update (a power likelihood): the
-    # per-scan likelihoods are not independent (estimation errors persist from step to step),
-    # and at full strength they drive mirror-image hypotheses apart at random until the true
-    # one is pruned. Measured on maze seeds 1-30: 1.0 -> 23/30 correct, 0.3 -> 27/30.
+    # exponent on each scan's likelihood in the weight update (a power likelihood). With the
+    # "edges" model, misses charged at every scan and a chi-square gate it was what kept mirror
+    # modes from drifting apart (maze seeds 1-30: 1.0 -> 23/30 correct, 0.3 -> 27/30). With the
+    # default model it is a hedge against what no model here holds: the dense prior's grid (a
+    # room's best-aligned mode wins over the true one) and views through gaps the three-point
+    # occlusion test misses. Measured on maze seeds 0:50 (README): 1.0 and 0.5 lose 2 of 50
+    # episodes for the entropy baseline, 0.3 none.
     likelihood_temper: float = 0.3
-    # how a missed prediction is charged: "every_scan" (log(1 - pd) at each scan, the paper's
-    # reading) or "new_information" (only what a miss adds to the largest pd already charged
-    # for that landmark by that mode since it came into view: m3p.belief.misses)
-    miss_charge: str = "every_scan"
+    # how a missed prediction is charged: "conditioned" (the mode is conditioned on not seeing
+    # it, its Gaussian truncated at the limiting edge, and charged the miss's probability: a
+    # repeat from the same view costs almost nothing), "new_information" (only what a miss adds
+    # to the largest pd already charged for that landmark by that mode since it came into view:
+    # m3p.belief.misses) or "every_scan" (log(1 - pd) at each scan, the paper's reading)
+    miss_charge: str = "conditioned"
+    # "likelihood": a detection is matched where the landmark explains it better than a miss and
+    # clutter do; "chi2": within the gate_prob chi-square gate (a 3.7-sigma detection then costs
+    # a miss and clutter, 7 nats at full strength: maze seed 8 lost its true mode so)
+    gate: str = "likelihood"
+    # how a detection's visibility factor (pd / p_detect: the chance it is in view at all) is
+    # charged: "new_information": a landmark detected at every scan since its account opened is
+    # charged only when its factor falls below the smallest already charged (one latent pose
+    # error decides every scan's visibility: P(in view now | in view at each scan before) =
+    # Phi(min kappa) / Phi(the earlier min kappa)); or "every_scan"
+    hit_charge: str = "new_information"
     # "new_information": a miss predicted within this squared Mahalanobis distance (under the
     # predicted S) of the observation its account was charged at is the same view again
     miss_new_view: float = 1.0
@@ -160,8 +184,20 @@ class TrackerConfig(_Validated):
     def _extra_checks(self):
         if self.weight_model not in ("detection", "paper"):
             raise ConfigError(f"tracker.weight_model must be 'detection' or 'paper', got {self.weight_model!r}")
-        if self.miss_charge not in ("every_scan", "new_information"):
-            raise ConfigError(f"tracker.miss_charge must be 'every_scan' or 'new_information', got {self.miss_charge!r}")
+        if self.miss_charge not in ("every_scan", "new_information", "conditioned"):
+            raise ConfigError("tracker.miss_charge must be 'every_scan', 'new_information' or 'conditioned', "
+                              f"got {self.miss_charge!r}")
+        if self.visibility_model not in ("edges", "pose"):
+            raise ConfigError(f"tracker.visibility_model must be 'edges' or 'pose', got {self.visibility_model!r}")
+        if self.hit_charge not in ("every_scan", "new_information"):
+            raise ConfigError(f"tracker.hit_charge must be 'every_scan' or 'new_information', got {self.hit_charge!r}")
+        if self.hit_charge == "new_information" and self.miss_charge == "new_information":
+            raise ConfigError("tracker.hit_charge 'new_information' cannot be combined with tracker.miss_charge "
+                              "'new_information' (one account per landmark): set tracker.hit_charge to 'every_scan'")
+        if self.gate not in ("chi2", "likelihood"):
+            raise ConfigError(f"tracker.gate must be 'chi2' or 'likelihood', got {self.gate!r}")
+        if self.miss_charge == "conditioned" and self.visibility_model != "pose":
+            raise ConfigError("tracker.miss_charge 'conditioned' needs tracker.visibility_model 'pose'")
 
 
 @dataclass(frozen=True)

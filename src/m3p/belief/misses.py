@@ -64,6 +64,24 @@ class MissLedger:
         order = np.argsort(keys, kind="stable")
         return MissLedger(keys[order], self.pd[keep][order], self.z[keep][order])
 
+    def slice_modes(self, start: int, stop: int, n_landmarks: int) -> "MissLedger":
+        """The accounts of modes start..stop-1, renumbered from 0 (a chunk of a large batch)."""
+        L = int(n_landmarks)
+        a, b = np.searchsorted(self.keys, [start * L, stop * L])
+        return MissLedger(self.keys[a:b] - start * L, self.pd[a:b], self.z[a:b])
+
+    def shift_modes(self, start: int, n_landmarks: int) -> "MissLedger":
+        """The accounts with every mode number moved up by ``start`` (back from a chunk)."""
+        return MissLedger(self.keys + int(start) * int(n_landmarks), self.pd, self.z)
+
+    @staticmethod
+    def concatenate(parts) -> "MissLedger":
+        """Accounts of consecutive chunks (each sorted, the chunks in mode order) as one."""
+        if not parts:
+            return MissLedger.empty()
+        return MissLedger(np.concatenate([p.keys for p in parts]), np.concatenate([p.pd for p in parts]),
+                          np.concatenate([p.z for p in parts]))
+
     @staticmethod
     def of_pairs(keys, pd, z) -> "MissLedger":
         keys = np.asarray(keys, dtype=np.int64)

@@ -19,9 +19,13 @@ from ..config import TrackerConfig
 from ..geometry import wrap_angle
 from ..models.sensor import Detections, innovation
 from .misses import MissLedger, id_to_position_map
+from .visibility import condition_on_misses, pose_margins
 from .mixture import GaussianMixtureBelief, merge_modes
 
 LOG_2PI = np.log(2.0 * np.pi)
+# visibility_model "pose": landmarks up to this far beyond the range limit are predicted (their
+# range margin's std is the mode's position std, a few cm at most once it has seen anything)
+POSE_RANGE_REACH = 0.1  # m
 STEP_CHUNK = 65_536  # modes per step_batch call when one belief is larger (a dense prior)
 
 
@@ -48,6 +52,9 @@ class MultiHypothesisTracker:
         self.log_clutter = np.log(cfg.clutter_rate / (sc.max_range * 2.0 * sc.half_fov))
         self.map_ids = np.unique(sensor.lm_ids)
         self.n_landmarks = max(1, len(sensor.lm_ids))
+        # per (mode, landmark) accounts of evidence already charged (m3p.belief.misses): of
+        # misses ("new_information"), or of detections' visibility ("conditioned" misses)
+        self.keeps_accounts = cfg.weight_model == "detection" and "new_information" in (cfg.miss_charge, cfg.hit_charge)
 
     # --------------------------------------------------------------- single belief
     def step(self, belief: GaussianMixtureBelief, u, det: Detections, merge: bool = True,
@@ -57,10 +64,10 @@ class MultiHypothesisTracker:
         Returns (new belief, StepInfo)."""
         M = len(belief)
         misses = None
-        if self.cfg.miss_charge == "new_information":  # accounts by mode id -> by position
+        if self.keeps_accounts:  # accounts by mode id -> by position
             misses = (belief.misses or MissLedger.empty()).remap(id_to_position_map(belief.ids), self.n_landmarks)
-        if M > STEP_CHUNK and misses is None:
-            means, covs, lw, beta, alive, aux = self._step_chunked(belief, u, det, temper, dt)
+        if M > STEP_CHUNK:
+            means, covs, lw, beta, alive, aux = self._step_chunked(belief, u, det, temper, dt, misses)
         else:
             means, covs, lw, beta, alive, aux = self.step_batch(
                 belief.means[None], belief.covs[None], belief.log_weights[None], belief.beta[None],
@@ -81,11 +88,14 @@ class MultiHypothesisTracker:
             misses = aux["misses"].remap(survivor, self.n_landmarks)
         return GaussianMixtureBelief(mu, P, l, bt, mid, misses), info
 
-    def _step_chunked(self, belief, u, det, temper, dt):
+    def _step_chunked(self, belief, u, det, temper, dt, misses=None):
         """step_batch over a very large belief (a dense prior) in chunks of STEP_CHUNK modes,
         written into arrays of the whole belief, so that memory stays bounded; the weights are
-        normalised and pruned over the whole belief afterwards, exactly as one batch would."""
+        normalised and pruned over the whole belief afterwards, exactly as one batch would.
+        ``misses`` (accounts over mode positions) are split and joined by chunk."""
         M = len(belief)
+        L = self.n_landmarks
+        accounts = []
         means, covs = np.empty((1, M, 3)), np.empty((1, M, 3, 3))
         log_w, beta = np.empty((1, M)), np.empty((1, M))
         aux = {"n_pred": np.empty((1, M), dtype=np.int64), "n_match": np.empty((1, M), dtype=np.int64),
@@ -96,7 +106,10 @@ class MultiHypothesisTracker:
             part = self.step_batch(
                 belief.means[None, k], belief.covs[None, k], belief.log_weights[None, k], belief.beta[None, k],
                 np.ones((1, k.stop - k.start), dtype=bool), np.asarray(u, dtype=float)[None], det.ids[None, :],
-                det.z[None], temper=temper, dt=dt, finish=False)
+                det.z[None], temper=temper, dt=dt, finish=False,
+                misses=None if misses is None else misses.slice_modes(k.start, k.stop, L))
+            if misses is not None:
+                accounts.append(part[5]["misses"].shift_modes(k.start, L))
             means[:, k], covs[:, k], log_w[:, k], beta[:, k] = part[:4]
             for key in ("n_pred", "n_match", "unexplained"):
                 aux[key][:, k] = part[5][key]
@@ -106,14 +119,14 @@ class MultiHypothesisTracker:
         aux["max_loglik"] = np.max(max_ll, axis=0)
         n_det = (det.ids >= 0).sum()
         aux["inconsistent"] = np.array([n_det >= 2 and aux["n_match"].max(initial=0) == 0])
-        aux["misses"] = None
+        aux["misses"] = MissLedger.concatenate(accounts) if misses is not None else None
         return means, covs, log_w, beta, alive, aux
 
     def batch_misses(self, belief: GaussianMixtureBelief, copies: int) -> MissLedger | None:
         """The belief's negative-information accounts for ``copies`` copies of it in a batch
         (flat modes b * M + m, as the planner's rollouts hold them); None when every scan's
         miss is charged in full (``miss_charge == "every_scan"``)."""
-        if self.cfg.miss_charge != "new_information":
+        if not self.keeps_accounts:
             return None
         own = (belief.misses or MissLedger.empty()).remap(id_to_position_map(belief.ids), self.n_landmarks)
         return own.tile(copies, len(belief), self.n_landmarks)
@@ -186,7 +199,8 @@ class MultiHypothesisTracker:
         bmargin = cfg.edge_bearing + np.minimum(3.0 * th_std, np.radians(15.0))
         pos_std = np.sqrt(np.maximum(fP[flat, 0, 0], fP[flat, 1, 1]))
         shift = np.clip(2.0 * pos_std, cfg.edge_occlusion, 0.1)
-        pi, pl, zhat, clear = self.sensor.visible_soft(fm[flat], cfg.edge_range, bmargin, shift)
+        reach = cfg.edge_range + (POSE_RANGE_REACH if cfg.visibility_model == "pose" else 0.0)
+        pi, pl, zhat, clear = self.sensor.visible_soft(fm[flat], reach, bmargin, shift)
         pf = flat[pi]  # flat mode index of each predicted pair
         pb = pf // M
         sc = self.sensor.cfg
@@ -198,12 +212,19 @@ class MultiHypothesisTracker:
         # ---- candidate pairs: same id only; Mahalanobis with S = H P H^T + R; chi-square gate
         H = self.sensor.dh_dx(fm[pf], self.sensor.lm_xy[pl])  # (P, 2, 3)
         Rm = self.sensor.R(zhat[:, 0])  # (P, 2, 2)
-        S = _sandwich_2x3(H, fP[pf]) + Rm
-        # probability of detection: p_detect times the probability, under the mode's predicted
-        # observation N(zhat, S), that the landmark is inside range and field of view
-        sr = np.hypot(np.sqrt(S[:, 0, 0]), cfg.edge_range)
-        sb = np.hypot(np.sqrt(S[:, 1, 1]), cfg.edge_bearing)
-        pd = cfg.p_detect * clear * ndtr((sc.max_range - zhat[:, 0]) / sr) * ndtr((sc.half_fov - np.abs(zhat[:, 1])) / sb)
+        Sx = _sandwich_2x3(H, fP[pf])
+        S = Sx + Rm
+        mg = None
+        if cfg.visibility_model == "pose":  # m3p.belief.visibility: margins in the pose
+            mg = pose_margins(self.sensor, fm[pf], fP[pf], pl, zhat, H, Sx, clear, shift[pi], cfg.p_detect,
+                              cfg.edge_range, cfg.edge_bearing)
+            pd = mg.pd
+        else:
+            # probability of detection: p_detect times the probability, under the mode's predicted
+            # observation N(zhat, S), that the landmark is inside range and field of view
+            sr = np.hypot(np.sqrt(S[:, 0, 0]), cfg.edge_range)
+            sb = np.hypot(np.sqrt(S[:, 1, 1]), cfg.edge_bearing)
+            pd = cfg.p_detect * clear * ndtr((sc.max_range - zhat[:, 0]) / sr) * ndtr((sc.half_fov - np.abs(zhat[:, 1])) / sb)
         # S is 2x2 symmetric: determinant and quadratic form in closed form (batched
         # np.linalg on 10^5 tiny matrices costs more than the arithmetic)
         sa, sb_, sc_ = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
@@ -212,7 +233,13 @@ class MultiHypothesisTracker:
         nu = innovation(det_z[pb], zhat[:, None, :])  # (P, D, 2)
         n0, n1 = nu[..., 0], nu[..., 1]
         d2 = (sc_[:, None] * n0 * n0 - 2.0 * sb_[:, None] * n0 * n1 + sa[:, None] * n1 * n1) / detS[:, None]
-        gated = same & (d2 <= self.gate)
+        logdetS = np.log(detS)
+        if cfg.gate == "likelihood":  # matched only where the landmark explains it better than clutter
+            lN_all = -0.5 * d2 - LOG_2PI - 0.5 * logdetS[:, None]
+            pdc = np.minimum(pd, 1 - 1e-12)[:, None]
+            gated = same & (np.log(np.maximum(pdc, 1e-300)) + lN_all >= np.log1p(-pdc) + self.log_clutter)
+        else:
+            gated = same & (d2 <= self.gate)
         k_idx, d_idx = self._assign(pf, gated, d2, D)
 
         # ---- per-mode counts
@@ -222,16 +249,21 @@ class MultiHypothesisTracker:
 
         # ---- log-likelihood of the scan for every mode
         if cfg.weight_model == "detection":
-            logdetS = np.log(detS)
             matched = np.zeros(len(pf), dtype=bool)
             matched[k_idx] = True
             log_miss = np.log1p(-np.minimum(pd, 1 - 1e-12))
-            if cfg.miss_charge == "new_information":
+            if cfg.miss_charge == "conditioned":  # the modes conditioned on what they missed
+                fm, fP, log_miss = condition_on_misses(fm, fP, pf, ~matched, mg, log_miss)
+                means, covs = fm.reshape(B, M, 3), fP.reshape(B, M, 3, 3)
+            elif cfg.miss_charge == "new_information":
                 log_miss, aux_misses = self._charge_new_information(misses, pf, pl, pd, zhat, S, matched, log_miss)
             ll_pair = np.where(matched, 0.0, log_miss)
             lN = -0.5 * d2[k_idx, d_idx] - LOG_2PI - 0.5 * logdetS[k_idx]
             # a matched detection is explained by the landmark or, if likelier, by clutter
-            ll_pair[k_idx] = np.maximum(np.log(np.maximum(pd[k_idx], 1e-300)) + lN,
+            log_hit = np.log(np.maximum(pd[k_idx], 1e-300))
+            if cfg.hit_charge == "new_information":
+                log_hit, aux_misses = self._charge_sightings(misses, pf[k_idx], pl[k_idx], pd[k_idx])
+            ll_pair[k_idx] = np.maximum(log_hit + lN,
                                         np.log1p(-pd[k_idx]) + self.log_clutter)
             ll = np.bincount(pf, weights=ll_pair, minlength=B * M).reshape(B, M).astype(float)
             ll += (n_det_m - n_match) * self.log_clutter
@@ -297,6 +329,19 @@ class MultiHypothesisTracker:
         stay = ~matched  # a detection closes the account; so does leaving the view (no pair)
         z_keep = np.where(same_view[:, None], z_at, zhat)
         return log_new, MissLedger.of_pairs(keys[stay], np.maximum(charged, pd)[stay], z_keep[stay])
+
+    def _charge_sightings(self, accounts, pf, pl, pd):
+        """Per detected pair: log p_detect plus what its visibility factor v = pd / p_detect
+        adds to the smallest already charged for that (mode, landmark) while it was detected at
+        every scan (``TrackerConfig.hit_charge``). Returns (log-probability of the detection
+        (K,), the accounts after this scan: the detected pairs', with their smallest v)."""
+        p_det = self.cfg.p_detect
+        keys = pf.astype(np.int64) * self.n_landmarks + pl
+        found, charged, _ = (accounts or MissLedger.empty()).lookup(keys)
+        v = np.clip(pd / p_det, 1e-300, 1.0)
+        v_min = np.where(found, np.minimum(v, charged), v)
+        log_new = np.log(v_min) - np.where(found, np.log(np.maximum(charged, 1e-300)), 0.0)
+        return np.log(p_det) + log_new, MissLedger.of_pairs(keys, v_min, np.zeros((len(keys), 2)))
 
     def _normalise_and_prune(self, log_w, alive):
         log_w = log_w - logsumexp(log_w, axis=1, keepdims=True)

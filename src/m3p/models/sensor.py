@@ -227,6 +227,32 @@ class LandmarkSensor:
         shifted point it is seen from; pairs seen from none are left out."""
         return self._visible(poses, range_margin, bearing_margin, np.asarray(shift, dtype=float), 4096)
 
+    def shadow_edge(self, poses, lm_idx, shift, iterations: int = 5):
+        """Where the edge of an occluder's shadow lies, for pairs that :meth:`visible_soft` saw
+        from the pose and one shifted point, or from one shifted point only (clear 0.75 or
+        0.25). Returns (side (P,), dist (P,)): the landmark is in sight from the pose moved
+        sideways by ``d`` (along the left normal of the line of sight, as :meth:`visible_soft`
+        shifts it) where ``side * d`` exceeds ``-dist`` if it is in sight from the pose itself,
+        or ``dist`` if not; ``dist`` in (0, shift) by bisection. side 0: no such edge."""
+        poses = np.atleast_2d(np.asarray(poses, dtype=float))
+        lm_idx = np.asarray(lm_idx, dtype=np.int64)
+        shift = np.asarray(shift, dtype=float)
+        d = self.lm_xy[lm_idx] - poses[:, :2]
+        nrm = np.stack([-d[:, 1], d[:, 0]], axis=-1) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
+
+        def seen(offset):
+            return ~self.occluded(poses[:, :2] + nrm * offset[:, None], lm_idx)
+
+        here = seen(np.zeros(len(lm_idx)))
+        side = seen(shift).astype(np.int64) - seen(-shift).astype(np.int64)
+        toward = np.where(here, -side, side)  # the direction in which sight changes
+        lo, hi = np.zeros(len(lm_idx)), shift.copy()
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            same = seen(toward * mid) == here
+            lo, hi = np.where(same, mid, lo), np.where(same, hi, mid)
+        return side, 0.5 * (lo + hi)
+
     def _visible(self, poses, range_margin, bearing_margin, shift, chunk, bearings: bool = True):
         poses = np.atleast_2d(np.asarray(poses, dtype=float))
         out_n, out_l, out_z, out_c = [], [], [], []
@@ -313,6 +339,14 @@ class LandmarkSensor:
         r2 = dx * dx + dy * dy
         n, l = np.nonzero(r2 <= rmax * rmax)
         return n, l, dx[n, l], dy[n, l], r2[n, l]
+
+    def occluded(self, p0, lm_idx):
+        """(P,) whether the ray p0[k] -> landmark lm_idx[k] crosses an occluding edge (compiled
+        where numba is available, the same answers)."""
+        if self.use_kernel and len(lm_idx):
+            return visibility_kernel.occluded(p0, lm_idx, self.lm_xy, self._tmin, self._tmax, self.N_BINS,
+                                              self._segs, self._occ_idx, self._tol)
+        return self._occluded(p0, lm_idx)
 
     def _occluded(self, p0, lm_idx):
         """(P,) whether the ray p0[k] -> landmark lm_idx[k] crosses an occluding edge."""

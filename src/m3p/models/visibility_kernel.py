@@ -172,3 +172,21 @@ def visible_pairs(poses, rmax: float, fov, shift, use_pvs, cell, pvs, lm_xy, fac
     # the same bearings as the numpy path, so that replacing it changes no episode
     b = wrap_angle(np.arctan2(dy, dx) - poses[n, 2])
     return n, l, np.stack([r, b], axis=-1), c
+
+
+@njit
+def _occluded_each(points, lm_idx, lm_xy, tmin, tmax, n_bins, segs, occ_idx, end_eps, tol):
+    out = np.empty(len(lm_idx), dtype=np.bool_)
+    for k in range(len(lm_idx)):
+        out[k] = _occluded(points[k, 0], points[k, 1], lm_idx[k], lm_xy, tmin, tmax, n_bins, segs, occ_idx,
+                           end_eps, tol)
+    return out
+
+
+def occluded(points, lm_idx, lm_xy, tmin, tmax, n_bins: int, segs, occ_idx, tol: float, end_eps: float = 1e-9):
+    """(K,) whether the ray points[k] -> landmark lm_idx[k] is blocked: the compiled
+    :meth:`~m3p.models.sensor.LandmarkSensor._occluded`."""
+    f32 = np.zeros((0, 1), dtype=np.float32)
+    return _occluded_each(np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(lm_idx, dtype=np.int64),
+                          lm_xy, f32 if tmin is None else tmin, f32 if tmax is None else tmax, int(n_bins), segs,
+                          occ_idx, float(end_eps), float(tol))
