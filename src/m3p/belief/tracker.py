@@ -54,7 +54,8 @@ class MultiHypothesisTracker:
         self.n_landmarks = max(1, len(sensor.lm_ids))
         # per (mode, landmark) accounts of evidence already charged (m3p.belief.misses): of
         # misses ("new_information"), or of detections' visibility ("conditioned" misses)
-        self.keeps_accounts = cfg.weight_model == "detection" and "new_information" in (cfg.miss_charge, cfg.hit_charge)
+        self.keeps_accounts = (cfg.weight_model == "detection"
+                               and "new_information" in (cfg.miss_charge, cfg.hit_charge))
 
     # --------------------------------------------------------------- single belief
     def step(self, belief: GaussianMixtureBelief, u, det: Detections, merge: bool = True,
@@ -224,7 +225,8 @@ class MultiHypothesisTracker:
             # observation N(zhat, S), that the landmark is inside range and field of view
             sr = np.hypot(np.sqrt(S[:, 0, 0]), cfg.edge_range)
             sb = np.hypot(np.sqrt(S[:, 1, 1]), cfg.edge_bearing)
-            pd = cfg.p_detect * clear * ndtr((sc.max_range - zhat[:, 0]) / sr) * ndtr((sc.half_fov - np.abs(zhat[:, 1])) / sb)
+            pd = (cfg.p_detect * clear * ndtr((sc.max_range - zhat[:, 0]) / sr)
+                  * ndtr((sc.half_fov - np.abs(zhat[:, 1])) / sb))
         # S is 2x2 symmetric: determinant and quadratic form in closed form (batched
         # np.linalg on 10^5 tiny matrices costs more than the arithmetic)
         sa, sb_, sc_ = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]

@@ -122,8 +122,9 @@ def condition_on_misses(fm, fP, pf, missed, mg: Margins, log_miss):
     sel = sel[np.argsort(pf[sel], kind="stable")]
     lm = np.argmin(mg.kappa[sel], axis=1)
     J, m0, e2 = mg.gradient(sel, lm), mg.m[sel, lm], mg.e2[sel, lm]
-    k_all = mg.kappa[sel]
-    log_c = np.log(np.maximum(mg.other[sel], 1e-300)) + log_ndtr(k_all).sum(axis=1) - log_ndtr(k_all[np.arange(len(sel)), lm])
+    k_all = mg.kappa[sel]  # c: every factor of pd but the limiting edge's
+    log_c = (np.log(np.maximum(mg.other[sel], 1e-300)) + log_ndtr(k_all).sum(axis=1)
+             - log_ndtr(k_all[np.arange(len(sel)), lm]))
     f = pf[sel]
     _, start, counts = np.unique(f, return_index=True, return_counts=True)
     rank = np.arange(len(f)) - np.repeat(start, counts)
