@@ -236,13 +236,7 @@ class MultiHypothesisTracker:
         n0, n1 = nu[..., 0], nu[..., 1]
         d2 = (sc_[:, None] * n0 * n0 - 2.0 * sb_[:, None] * n0 * n1 + sa[:, None] * n1 * n1) / detS[:, None]
         logdetS = np.log(detS)
-        if cfg.gate == "likelihood":  # matched only where the landmark explains it better than clutter
-            lN_all = -0.5 * d2 - LOG_2PI - 0.5 * logdetS[:, None]
-            pdc = np.minimum(pd, 1 - 1e-12)[:, None]
-            gated = same & (np.log(np.maximum(pdc, 1e-300)) + lN_all >= np.log1p(-pdc) + self.log_clutter)
-        else:
-            gated = same & (d2 <= self.gate)
-        k_idx, d_idx = self._assign(pf, gated, d2, D)
+        k_idx, d_idx = self._assign(pf, self._gated(same, d2, logdetS, pd), d2, D)
 
         # ---- per-mode counts
         n_pred = np.bincount(pf[hard], minlength=B * M).reshape(B, M)
@@ -315,6 +309,16 @@ class MultiHypothesisTracker:
         aux = {"n_pred": n_pred, "n_match": n_match, "inconsistent": inconsistent, "max_loglik": max_ll,
                "unexplained": unexplained, "misses": aux_misses}
         return means, covs, log_w, beta, alive, aux
+
+    def _gated(self, same, d2, logdetS, pd):
+        """(P, D) the (pair, detection) candidates for matching: the same id and, with
+        ``cfg.gate == "likelihood"``, where the landmark explains the detection better than a
+        miss plus clutter do; with "chi2", within the chi-square gate."""
+        if self.cfg.gate != "likelihood":
+            return same & (d2 <= self.gate)
+        lN = -0.5 * d2 - LOG_2PI - 0.5 * logdetS[:, None]
+        pdc = np.minimum(pd, 1 - 1e-12)[:, None]
+        return same & (np.log(np.maximum(pdc, 1e-300)) + lN >= np.log1p(-pdc) + self.log_clutter)
 
     def _charge_new_information(self, misses, pf, pl, pd, zhat, S, matched, log_miss):
         """Per predicted pair: what its miss adds to the mode's account for that landmark
