@@ -30,7 +30,8 @@ import numpy as np
 class MissLedger:
     keys: np.ndarray  # (K,) int64, sorted: mode * L + landmark
     pd: np.ndarray  # (K,) the detection probability already charged
-    z: np.ndarray  # (K, 2) the predicted observation (range m, bearing rad) it was charged at
+    z: np.ndarray  # (K, 2) the predicted observation (range m, bearing rad) it was charged at;
+    # (K, 0) for the accounts of detections' visibility, which keep no observation
 
     @staticmethod
     def empty() -> "MissLedger":

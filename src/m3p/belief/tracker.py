@@ -347,7 +347,8 @@ class MultiHypothesisTracker:
         v = np.clip(pd / p_det, 1e-300, 1.0)
         v_min = np.where(found, np.minimum(v, charged), v)
         log_new = np.log(v_min) - np.where(found, np.log(np.maximum(charged, 1e-300)), 0.0)
-        return np.log(p_det) + log_new, MissLedger.of_pairs(keys, v_min, np.zeros((len(keys), 2)))
+        # no observation is kept (z of width 0): a dense prior's first scans open millions
+        return np.log(p_det) + log_new, MissLedger.of_pairs(keys, v_min, np.zeros((len(keys), 0)))
 
     def _normalise_and_prune(self, log_w, alive):
         log_w = log_w - logsumexp(log_w, axis=1, keepdims=True)
