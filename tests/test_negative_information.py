@@ -169,7 +169,7 @@ def test_the_shadow_edge_of_a_wall_end_is_found_by_bisection():
     w = world_from_dict({"bounds": [0, 0, 4, 2], "walls": [[2.0, 0.0, 2.0, 1.0]],
                          "landmarks": [{"id": 1, "x": 3.0, "y": 0.5}]})
     s = LandmarkSensor(w)
-    x0 = 3.0 - (1.0 * (3.0 - 2.0) / 0.5) * (1.2 - 0.5) / (1.0 - 0.5) * 0.5  # the edge line at y = 1.2
+    x0 = 3.0 - (1.2 - 0.5) / (1.0 - 0.5) * (3.0 - 2.0)  # where that line crosses y = 1.2 (x = 1.6)
     for dx in (0.01, -0.012):  # in sight (right of the edge) and hidden (left of it)
         pose = np.array([[x0 + dx, 1.2, 0.0]])
         side, dist = s.shadow_edge(pose, np.array([0]), np.array([0.03]), iterations=8)

@@ -51,23 +51,21 @@ NO_EDGE = 1e6  # the margin of an edge that cannot limit a pair (no linear occlu
 
 @dataclass
 class Margins:
-    """Per predicted pair and edge (range, field of view, occlusion): kappa (P, 3), the margin m
-    (P, 3) at the predicted mean and the edge's softness e2 (P, 3); ``other`` (P,): p_detect
-    times any occlusion factor that is not a linear edge. The margins' gradients in the pose
-    are built on demand (:meth:`gradient`) from the observation Jacobian H (P, 2, 3), the side
-    of the field of view and the occlusion edge's normal (P, 2), zero where there is none."""
+    """Per predicted pair and edge (range, field of view, occlusion): kappa (P, 3) and the
+    margin m (P, 3) at the predicted mean; each edge's softness e2 (3,); ``other`` (P,):
+    p_detect times any occlusion factor that is not a linear edge; pd (P,), the detection
+    probability. The margins' gradients in the pose are built on demand (:meth:`gradient`)
+    from the observation Jacobian H (P, 2, 3), the side of the field of view and the occlusion
+    edge's normal (P, 2), zero where there is none."""
 
     kappa: np.ndarray
     m: np.ndarray
     e2: np.ndarray
     other: np.ndarray
+    pd: np.ndarray
     H: np.ndarray
     side: np.ndarray
     occ_normal: np.ndarray
-
-    @property
-    def pd(self):
-        return self.other * ndtr(self.kappa).prod(axis=1)
 
     def gradient(self, idx, edge):
         """(n, 3) gradient of edge ``edge[k]``'s margin for pair ``idx[k]``."""
@@ -92,8 +90,7 @@ def pose_margins(sensor, fm_pair, fP_pair, lm_idx, zhat, H, Sx, clear, shift_pai
     m[:, 1] = sc.half_fov - np.abs(zhat[:, 1])
     var[:, 0] = Sx[:, 0, 0]  # the range margin's gradient is -H_r, the bearing's -+H_b
     var[:, 1] = Sx[:, 1, 1]
-    e2 = np.zeros((n, 3))
-    e2[:, 0], e2[:, 1] = edge_range ** 2, edge_bearing ** 2
+    e2 = np.array([edge_range ** 2, edge_bearing ** 2, 0.0])
     occ_normal = np.zeros((n, 2))
     linear = (clear == 0.25) | (clear == 0.75)  # seen from one side point only: an edge between
     edge = np.flatnonzero(linear)
@@ -108,7 +105,7 @@ def pose_margins(sensor, fm_pair, fP_pair, lm_idx, zhat, H, Sx, clear, shift_pai
     other = float(p_detect) * np.where(linear, 1.0, clear)
     kappa = m / np.sqrt(np.maximum(var + e2, 1e-24))
     side = np.where(zhat[:, 1] >= 0.0, 1.0, -1.0)
-    return Margins(kappa, m, e2, other, H, side, occ_normal)
+    return Margins(kappa, m, e2, other, other * ndtr(kappa).prod(axis=1), H, side, occ_normal)
 
 
 def condition_on_misses(fm, fP, pf, missed, mg: Margins, log_miss):
@@ -121,7 +118,7 @@ def condition_on_misses(fm, fP, pf, missed, mg: Margins, log_miss):
         return fm, fP, log_miss
     sel = sel[np.argsort(pf[sel], kind="stable")]
     lm = np.argmin(mg.kappa[sel], axis=1)
-    J, m0, e2 = mg.gradient(sel, lm), mg.m[sel, lm], mg.e2[sel, lm]
+    J, m0, e2 = mg.gradient(sel, lm), mg.m[sel, lm], mg.e2[lm]
     k_all = mg.kappa[sel]  # c: every factor of pd but the limiting edge's
     log_c = (np.log(np.maximum(mg.other[sel], 1e-300)) + log_ndtr(k_all).sum(axis=1)
              - log_ndtr(k_all[np.arange(len(sel)), lm]))
