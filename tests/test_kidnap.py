@@ -138,3 +138,50 @@ def test_a_correct_mode_missing_a_landmark_on_its_view_edge_does_not_fire():
     _, info = tr.update_only(b, sensor.observe(truth))
     assert info.n_predicted[0] == 1  # it does expect the landmark
     assert _track(w, tr, truth, b, 300, 0) == []
+
+
+def test_the_bump_test_fires_on_bumps_no_mode_foresaw_and_scans_do_not_outweigh_it():
+    det = KidnapDetector(DetectorConfig())
+    explained = _info([3], [0])  # a scan the belief explains in full
+    # a quarter of the bumps surprising every mode (five times the nominal rate): never fires
+    assert not any(det.update(explained, k % 4 != 0) for k in range(400))  # (foreseen?)
+    det = KidnapDetector(DetectorConfig())
+    for _ in range(4):  # four surprises in a row, each followed by scans that match
+        assert not det.update(_info([3], [0]), False)
+        assert not any(det.update(explained) for _ in range(100))
+    assert det.update(explained, False) and det.cause == "bumps"  # the fifth fires
+    assert det.statistic == det.bump_statistic == 0.0
+
+
+def _two_rooms_one_door_closed():
+    """Two identical rooms side by side, the same markers in each; the right room's door (in
+    its bottom wall) is closed, so only there does a robot facing the door bump into it."""
+    from m3p.world.generate import rooms_world
+    from m3p.world.loader import world_from_dict
+
+    d = rooms_world(1, 2, seed=0)
+    d["walls"].append([2.3, 0.7, 2.7, 0.7])
+    return world_from_dict(d, source="two-rooms")
+
+
+@pytest.mark.parametrize("belief_in", ["the other room", "the true room"])
+def test_bumps_that_no_mode_foresaw_send_the_agent_back_to_global_localization(belief_in):
+    from m3p import LocalizationAgent
+    from m3p.agent import LOCALIZED
+
+    world = _two_rooms_one_door_closed()
+    truth = np.array([2.5, 0.85, -np.pi / 2])  # right room, facing its closed door
+    mean = truth - [1.2, 0.0, 0.0] if belief_in == "the other room" else truth  # left: its door is open
+    agent = LocalizationAgent(world, "m3p", seed=0)
+    agent.belief, agent.phase = GaussianMixtureBelief.uniform(mean[None], P0), LOCALIZED
+    sensor, rng = LandmarkSensor(world), np.random.default_rng(0)
+    for k in range(30):  # the robot pushes into the door: no motion, the bumper fires each cycle
+        agent._last_cmd = np.array([0.2, 0.0])
+        agent.step(sensor.sample(truth, rng=rng), odometry=(0.0, 0.0, 0.1), bumped=True)
+        if agent.phase == "initializing":
+            break
+    alarms = [e for e in agent.events if e["type"] == "kidnap_suspected"]
+    if belief_in == "the true room":
+        assert alarms == [] and agent.phase == LOCALIZED
+    else:  # the scans match the wrong room's markers; only the bumps say it is lost
+        assert [e["cause"] for e in alarms] == ["bumps"] and k == 4, (k, agent.events)

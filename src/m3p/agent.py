@@ -302,7 +302,9 @@ class LocalizationAgent:
     def _track(self, det, u, dt, bumped) -> bool:
         """Bump, predict and update; prune and merge; watch for a kidnapping. False when the
         detector fired (the agent was reset)."""
+        foreseen = None
         if bumped:  # the bumper stopped the last command: evidence for the modes that expected it
+            foreseen = bool(self.tracker.bump_foreseen(self.belief, self._last_cmd, self.world, dt=dt).any())
             self.belief = self.tracker.bump(self.belief, self._last_cmd, self.world, dt=dt)
             self.policy = BumpRecovery(self._last_cmd, self.world.motion)  # back off, then replan
             self._event("bump", command=self._last_cmd.copy())
@@ -313,9 +315,9 @@ class LocalizationAgent:
             self._event("merge", merged=info.merged, modes=len(self.belief))
         if info.inconsistent:
             self._event("inconsistent", detections=len(det))
-        if self.detector.update(info):  # no mode explains the scans: global localization again
+        if self.detector.update(info, foreseen):  # no mode explains the scans, or the bumps: start again
             self._event("kidnap_suspected", modes=len(self.belief), means=self.belief.means,
-                        threshold=self.config.detector.threshold)
+                        threshold=self.config.detector.threshold, cause=self.detector.cause)
             self.reset()
             return False
         self._set_phase()

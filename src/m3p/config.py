@@ -216,12 +216,20 @@ class DetectorConfig(_Validated):
     p_nominal: float = 0.25
     p_lost: float = 0.8
     threshold: float = 12.0
+    # bumps: a second Page's test over bumper contacts, which scans cannot outweigh (a belief
+    # whose modes are all a room off keeps matching its markers while it drives into a wall
+    # that only the truth has). A contact that no mode predicted scores log(p_lost /
+    # bump_surprise_nominal), one that some mode predicted log((1 - p_lost) / (1 -
+    # bump_surprise_nominal)); it fires at the same threshold (the defaults: at the 5th
+    # surprising bump in a row)
+    bump_surprise_nominal: float = 0.05  # chance that no mode predicts a bump while one holds the truth
 
     SECTION = "detector"
     RANGES = {
         "p_nominal": dict(lo=0, hi=1, lo_open=True, hi_open=True),
         "p_lost": dict(lo=0, hi=1, lo_open=True, hi_open=True),
         "threshold": dict(lo=0, lo_open=True),
+        "bump_surprise_nominal": dict(lo=0, hi=1, lo_open=True, hi_open=True),
     }
 
     def _extra_checks(self):
@@ -229,6 +237,8 @@ class DetectorConfig(_Validated):
             raise ConfigError(f"detector.enabled must be true or false, got {self.enabled!r}")
         if self.p_lost <= self.p_nominal:
             raise ConfigError(f"detector.p_lost must be > detector.p_nominal, got {self.p_lost!r}")
+        if self.p_lost <= self.bump_surprise_nominal:
+            raise ConfigError(f"detector.p_lost must be > detector.bump_surprise_nominal, got {self.p_lost!r}")
 
 
 @dataclass(frozen=True)

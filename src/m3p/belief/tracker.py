@@ -146,13 +146,17 @@ class MultiHypothesisTracker:
         ``bump_free_likelihood``. Weights stay normalised; no mode is removed here."""
         if len(belief) == 0:
             return belief
+        predicts = self.bump_foreseen(belief, u, world, dt)
+        lw = belief.log_weights + np.where(predicts, 0.0, np.log(self.cfg.bump_free_likelihood))
+        return GaussianMixtureBelief(belief.means, belief.covs, lw, belief.beta, belief.ids, belief.misses)
+
+    def bump_foreseen(self, belief: GaussianMixtureBelief, u, world, dt: float | None = None) -> np.ndarray:
+        """(M,) whether each mode predicts a bumper contact under control u (see :meth:`bump`)."""
         cfg = self.cfg
         moved = self.motion.f(belief.means, np.broadcast_to(np.asarray(u, dtype=float), (len(belief), 2)), dt=dt)
         pos_std = np.sqrt(np.maximum(belief.covs[:, 0, 0], belief.covs[:, 1, 1]))
         margin = np.maximum(cfg.bump_margin, 2.0 * pos_std)
-        predicts = world.clearance(moved) < world.robot_radius + margin
-        lw = belief.log_weights + np.where(predicts, 0.0, np.log(cfg.bump_free_likelihood))
-        return GaussianMixtureBelief(belief.means, belief.covs, lw, belief.beta, belief.ids, belief.misses)
+        return world.clearance(moved) < world.robot_radius + margin
 
     # --------------------------------------------------------------- batched core
     def predict_belief(self, belief: GaussianMixtureBelief, u, dt: float | None = None) -> GaussianMixtureBelief:

@@ -149,7 +149,8 @@ class _Recorder:
             held = truth_held(data.pop("means"), env.pose)
             self.alarms.append((t, held))
             data["truth_held"] = held
-            self.say(f"t={t:6.1f}s the belief no longer explains the scans: global re-initialization")
+            what = "the bumps" if data.get("cause") == "bumps" else "the scans"
+            self.say(f"t={t:6.1f}s the belief no longer explains {what}: global re-initialization")
         self.log.event(t, kind, **data)
         if kind == "init_start":
             self.say(f"t={t:6.1f}s initializing: {ev['prior_modes']} prior modes; still scans, then turning in place")
