@@ -185,3 +185,27 @@ def test_bumps_that_no_mode_foresaw_send_the_agent_back_to_global_localization(b
         assert alarms == [] and agent.phase == LOCALIZED
     else:  # the scans match the wrong room's markers; only the bumps say it is lost
         assert [e["cause"] for e in alarms] == ["bumps"] and k == 4, (k, agent.events)
+
+
+def test_a_back_off_that_bumps_too_turns_in_place_then_replans():
+    from m3p import LocalizationAgent
+    from m3p.agent import LOCALIZING
+
+    world = _two_rooms_one_door_closed()
+    agent = LocalizationAgent(world, "m3p", seed=0)
+    truth = np.array([1.3, 1.3, np.pi / 2])  # the two rooms' modes see the same markers
+    agent.belief = GaussianMixtureBelief.uniform(np.array([truth, truth + [1.2, 0.0, 0.0]]), P0)
+    agent.phase, agent._last_cmd = LOCALIZING, np.array([0.2, 0.0])
+    sensor = LandmarkSensor(world)
+    back = agent.step(sensor.observe(truth), odometry=(0.0, 0.0, 0.1), bumped=True)  # the forward step was blocked
+    assert back.v < 0 and back.omega == 0
+    turn = agent.step(sensor.observe(truth), odometry=(0.0, 0.0, 0.1), bumped=True)  # and so was the way back
+    assert turn.v == 0 and turn.omega > 0
+    turned, cmd, commands = 0.0, turn, []
+    while not any(e["type"] == "replan" for e in agent.events):  # a quarter turn, then a replan
+        commands.append((cmd.v, cmd.omega))
+        turned += cmd.omega * 0.1
+        truth[2] += cmd.omega * 0.1
+        cmd = agent.step(sensor.observe(truth), odometry=(0.0, cmd.omega, 0.1))
+    assert all(v == 0 and w > 0 for v, w in commands) and turned == pytest.approx(np.pi / 2, abs=0.07)
+    assert [e["reason"] for e in agent.events if e["type"] == "replan"] == ["backed off"]

@@ -306,7 +306,9 @@ class LocalizationAgent:
         if bumped:  # the bumper stopped the last command: evidence for the modes that expected it
             foreseen = bool(self.tracker.bump_foreseen(self.belief, self._last_cmd, self.world, dt=dt).any())
             self.belief = self.tracker.bump(self.belief, self._last_cmd, self.world, dt=dt)
-            self.policy = BumpRecovery(self._last_cmd, self.world.motion)  # back off, then replan
+            # back off, then replan; a back-off that bumped too turns instead
+            wedged = isinstance(self.policy, BumpRecovery) and not self.policy.wedged
+            self.policy = BumpRecovery(self._last_cmd, self.world.motion, wedged=wedged)
             self._event("bump", command=self._last_cmd.copy())
         self.belief, info = self._advance(u, dt, det)
         if info.pruned:

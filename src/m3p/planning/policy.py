@@ -199,11 +199,19 @@ class SpinPolicy(ConstantPolicy):
 class BumpRecovery(ConstantPolicy):
     """After a bumper contact: retrace the blocked step's direction for ``distance`` (the robot
     just came from there, so that space was free), then hand back to the planner. A plan made
-    from a pose touching a wall would collide under every hypothesis at its first step."""
+    from a pose touching a wall would collide under every hypothesis at its first step.
+    ``wedged``: the back-off itself bumped (walls ahead and behind, within a step): turn in
+    place a quarter turn instead, which a disc robot always can; backing off again would only
+    bounce between the two walls."""
 
     finished_reason = "backed off"
 
-    def __init__(self, blocked_u, motion_cfg, distance: float = 0.1):
+    def __init__(self, blocked_u, motion_cfg, distance: float = 0.1, wedged: bool = False):
+        self.wedged = wedged
+        if wedged:
+            rate = motion_cfg.max_turn_rate
+            super().__init__([0.0, rate], int(np.ceil(0.5 * np.pi / (rate * motion_cfg.dt))))
+            return
         v = float(blocked_u[0])
         speed = 0.5 * motion_cfg.max_speed
         sign = -1.0 if v >= 0 else 1.0
