@@ -195,20 +195,42 @@ def test_the_grid_graph_is_the_canonical_matrix_of_its_edges():
         np.testing.assert_array_equal(a, b)
 
 
+def _clustered_modes(seed, M=6000, heading_std=0.05):
+    rng = np.random.default_rng(seed)
+    centres = np.column_stack([rng.uniform(0, 20, 300), rng.uniform(0, 3, 300), rng.uniform(-np.pi, np.pi, 300)])
+    means = centres[rng.integers(0, 300, M)] + rng.normal(0, [0.03, 0.03, heading_std], (M, 3))
+    means[:, 2] = (means[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    covs = np.broadcast_to(np.diag([0.03 ** 2, 0.03 ** 2, heading_std ** 2]), (M, 3, 3)).copy()
+    covs[::7] *= 2.0  # not all alike
+    return means, covs, rng.normal(0, 1, M), rng.uniform(0, 1, M)
+
+
 def test_merging_in_slabs_gives_the_merges_of_one_search(monkeypatch):
+    import m3p.belief.close_pairs as cp
     import m3p.belief.mixture as mixture
 
-    rng = np.random.default_rng(8)
-    M = 6000  # clustered, so that many pairs merge, and spread over many slabs
-    centres = np.column_stack([rng.uniform(0, 20, 300), rng.uniform(0, 3, 300), rng.uniform(-np.pi, np.pi, 300)])
-    means = centres[rng.integers(0, 300, M)] + rng.normal(0, [0.03, 0.03, 0.05], (M, 3))
-    means[:, 2] = (means[:, 2] + np.pi) % (2 * np.pi) - np.pi
-    covs = np.broadcast_to(np.diag([0.03 ** 2, 0.03 ** 2, 0.05 ** 2]), (M, 3, 3)).copy()
-    lw, beta = rng.normal(0, 1, M), rng.uniform(0, 1, M)
-    monkeypatch.setattr(mixture, "SLAB_POINTS", 10 ** 9)
+    means, covs, lw, beta = _clustered_modes(8)  # clustered, so that many pairs merge, over many slabs
+    monkeypatch.setattr(cp, "jit_available", lambda: False)  # the KD-tree search
+    monkeypatch.setattr(cp, "SLAB_POINTS", 10 ** 9)
     one = mixture.merge_modes(means, covs, lw, beta, 1.0)
-    monkeypatch.setattr(mixture, "SLAB_POINTS", 250)
+    monkeypatch.setattr(cp, "SLAB_POINTS", 250)
     slabs = mixture.merge_modes(means, covs, lw, beta, 1.0)
     assert one[5] > 1000  # many merges
     for a, b in zip(one, slabs):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("heading_std", [0.05, 0.6, 1.2, 3.0])
+def test_the_compiled_grid_finds_the_close_pairs_of_the_kd_tree(heading_std):
+    # heading boxes from a 20th of a turn (periodic) through a few cells to beyond a half turn
+    # (heading not searched); a dense prior's regular grid, with its seam at -pi
+    from m3p.belief.close_pairs import close_pairs
+
+    grid = np.stack(np.meshgrid(np.arange(0, 1, 0.05), np.arange(0, 1, 0.05),
+                                np.linspace(-np.pi, np.pi, 30, endpoint=False), indexing="ij"), -1).reshape(-1, 3)
+    gcovs = np.broadcast_to(np.diag([0.04 ** 2, 0.04 ** 2, heading_std ** 2]), (len(grid), 3, 3)).copy()
+    for means, covs in (_clustered_modes(9, heading_std=heading_std)[:2], (grid, gcovs)):
+        found = [np.column_stack(close_pairs(means, covs, 1.0, compiled=c)) for c in (True, False)]
+        pairs = [set(map(tuple, f)) for f in found]
+        assert len(pairs[0]) > 1000 and pairs[0] == pairs[1]
+        assert len(found[0]) == len(pairs[0]) and (found[0][:, 0] < found[0][:, 1]).all()  # each pair once, i < j

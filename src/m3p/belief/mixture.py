@@ -5,15 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 from scipy.special import logsumexp
 
-from ..geometry import TWO_PI, pose_residual, wrap_angle, wrap_scalar
+from ..geometry import pose_residual, wrap_angle, wrap_scalar
 from ..jit import available as jit_available, njit
+from .close_pairs import close_pairs
 from .misses import MissLedger
-
-PAIR_CHUNK = 250_000  # candidate pairs tested at a time (a dense prior has 10^7; 54 MB of temporaries)
-SLAB_POINTS = 200_000  # modes per slab of the candidate-pair search (about: slabs are at least a box wide)
 
 
 @dataclass
@@ -88,7 +85,7 @@ def merge_modes(means, covs, log_weights, beta, threshold: float, ids=None):
     ids = np.arange(M) if ids is None else ids
     if M < 2 or threshold <= 0:
         return means, covs, log_weights, beta, ids, 0
-    i, j = _close_pairs(means, covs, threshold)
+    i, j = close_pairs(means, covs, threshold)
     if len(i) == 0:
         return means, covs, log_weights, beta, ids, 0
     order = np.argsort(-log_weights, kind="stable")
@@ -109,58 +106,6 @@ def merge_modes(means, covs, log_weights, beta, threshold: float, ids=None):
     moments = _group_moments if jit_available() else _group_moments_numpy
     out_mu, out_P, out_beta = moments(means, covs, beta, groups, inv, wn)
     return out_mu, out_P, lw_group, out_beta, ids[groups], int(M - len(groups))
-
-
-def _close_pairs(means, covs, threshold):
-    """Every pair (i < j) with d^2 < threshold: (i, j) arrays, in no particular order.
-
-    Candidates: for S positive definite, r^T S^-1 r >= r_k^2 / S_kk, so a merging pair is within
-    sqrt(threshold * S_kk) <= sqrt(2 threshold max P_kk) in every coordinate: a box query in a
-    KD-tree of scaled (x, y, heading), periodic in heading, checked exactly. A dense prior is
-    queried in slabs of x at least one box wide (each slab with the next), so that its 10^7
-    candidate pairs never exist at once: only the close ones are kept."""
-    M = len(means)
-    if M <= 256:
-        i, j = np.triu_indices(M, 1)
-        close = _close(means, covs, i, j, threshold)
-        return i[close], j[close]
-    scale = np.sqrt(2.0 * threshold * covs[:, [0, 1, 2], [0, 1, 2]].max(axis=0))
-    scale = np.maximum(scale, 1e-12)
-    th_box = TWO_PI / scale[2]
-    pts = np.column_stack([(means[:, 0] - means[:, 0].min()) / scale[0],
-                           (means[:, 1] - means[:, 1].min()) / scale[1],
-                           np.mod((means[:, 2] + np.pi) / scale[2], th_box)])
-    pts[:, 2] = np.where(pts[:, 2] >= th_box, 0.0, pts[:, 2])  # round-off at the seam
-    periodic = th_box > 2.0  # else heading is uncertain beyond a half turn: every heading is a neighbour
-    width = max(1.0, float(pts[:, 0].max()) * SLAB_POINTS / M)
-    slab = np.floor(pts[:, 0] / width).astype(np.int64)
-    order = np.argsort(slab, kind="stable")
-    bounds = np.searchsorted(slab[order], np.arange(slab.max() + 3))
-    out_i, out_j = [], []
-    for s in range(int(slab.max()) + 1):
-        mine = order[bounds[s]:bounds[s + 1]]
-        if len(mine) == 0:
-            continue
-        sub = order[bounds[s]:bounds[s + 2]]  # this slab and the next
-        tree = cKDTree(pts[sub], boxsize=[np.inf, np.inf, th_box]) if periodic else cKDTree(pts[sub, :2])
-        pairs = tree.query_pairs(1.0, p=np.inf, output_type="ndarray")
-        del tree
-        pairs = pairs[pairs.min(axis=1) < len(mine)]  # one end in this slab (the rest: the next slab's)
-        a, b = sub[pairs[:, 0]], sub[pairs[:, 1]]
-        i, j = np.minimum(a, b), np.maximum(a, b)
-        for k in range(0, len(i), PAIR_CHUNK):
-            c = slice(k, k + PAIR_CHUNK)
-            close = _close(means, covs, i[c], j[c], threshold)
-            out_i.append(i[c][close])
-            out_j.append(j[c][close])
-    if not out_i:
-        e = np.zeros(0, dtype=np.int64)
-        return e, e.copy()
-    return np.concatenate(out_i), np.concatenate(out_j)
-
-
-def _close(means, covs, i, j, threshold):
-    return _quad_inv_3x3(covs[i] + covs[j], pose_residual(means[i], means[j])) < threshold
 
 
 def _greedy_owner_rounds(M, heavy, light, order, rank):
@@ -274,20 +219,3 @@ def _group_moments(means, covs, beta, groups, inv, wn):
                 out_P[g, a, b] = v
                 out_P[g, b, a] = v
     return out_mu, out_P, out_beta
-
-
-def _quad_inv_3x3(S, r):
-    """r^T S^-1 r for stacks of symmetric (3, 3) S and (3,) r, by the adjugate (batched
-    np.linalg.solve on 10^5 tiny systems costs more than the arithmetic)."""
-    a, b, c = S[:, 0, 0], S[:, 0, 1], S[:, 0, 2]
-    d, e, f = S[:, 1, 1], S[:, 1, 2], S[:, 2, 2]
-    A = d * f - e * e
-    B = c * e - b * f
-    C = b * e - c * d
-    D = a * f - c * c
-    E = b * c - a * e
-    F = a * d - b * b
-    det = a * A + b * B + c * C
-    x, y, z = r[:, 0], r[:, 1], r[:, 2]
-    q = A * x * x + D * y * y + F * z * z + 2.0 * (B * x * y + C * x * z + E * y * z)
-    return q / det
