@@ -92,8 +92,9 @@ def merge_modes(means, covs, log_weights, beta, threshold: float, ids=None):
     rank = np.empty(M, dtype=np.int64)
     rank[order] = np.arange(M)
     # each pair points from the heavier mode to the lighter one
-    heavy = np.where(rank[i] < rank[j], i, j)
-    light = np.where(rank[i] < rank[j], j, i)
+    first = rank[i] < rank[j]
+    heavy, light = np.where(first, i, j), np.where(first, j, i)
+    del i, j, first  # (a dense prior's pairs: tens of MB each)
     # greedy by weight: the heaviest mode absorbs its unabsorbed lighter neighbours, in weight
     # order; an absorbed mode goes to its heaviest leader neighbour
     greedy = _greedy_owner if jit_available() else _greedy_owner_rounds
