@@ -234,3 +234,36 @@ def test_the_compiled_grid_finds_the_close_pairs_of_the_kd_tree(heading_std):
         pairs = [set(map(tuple, f)) for f in found]
         assert len(pairs[0]) > 1000 and pairs[0] == pairs[1]
         assert len(found[0]) == len(pairs[0]) and (found[0][:, 0] < found[0][:, 1]).all()  # each pair once, i < j
+
+
+def test_the_compiled_measurement_update_equals_the_numpy_one_to_round_off():
+    # a different solver (Cholesky, mode by mode, against LAPACK on padded stacks): equal to
+    # round-off, not bit for bit. Modes with 1 to 12 matched pairs, 1 and 3 relinearisations
+    from m3p.belief import MultiHypothesisTracker
+    from m3p.config import TrackerConfig
+    from m3p.models import UnicycleModel
+
+    world = load_world("maze")
+    rng = np.random.default_rng(11)
+    N, n_pairs = 400, rng.integers(1, 13, 300)
+    modes = rng.choice(N, 300, replace=False)
+    f = np.repeat(modes, n_pairs)
+    rng.shuffle(f)
+    l = rng.integers(0, len(world.landmark_xy), len(f))
+    fm = world.sample_free(N, rng=rng)
+    A = rng.normal(0, 0.05, (N, 3, 3))
+    fP = A @ np.swapaxes(A, 1, 2) + np.diag([1e-4, 1e-4, 1e-3])
+    for iterations in (1, 3):
+        tr = MultiHypothesisTracker(UnicycleModel(world.motion), LandmarkSensor(world),
+                                    TrackerConfig(iekf_iterations=iterations))
+        z = tr.sensor.h(fm[f] + rng.normal(0, [0.05, 0.05, 0.05], (len(f), 3)), tr.sensor.lm_xy[l])
+        R = tr.sensor.R(z[:, 0])
+        out = []
+        for kernel in (True, False):
+            tr.use_kernel = kernel
+            out.append(tr._ekf_update(fm.copy(), fP.copy(), f, l, R, z))
+        np.testing.assert_allclose(out[0][0], out[1][0], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-8, atol=1e-14)
+        untouched = np.setdiff1d(np.arange(N), modes)
+        np.testing.assert_array_equal(out[0][0][untouched], fm[untouched])
+        assert not np.allclose(out[0][0][modes], fm[modes])  # the update did something

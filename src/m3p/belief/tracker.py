@@ -17,7 +17,9 @@ from scipy.stats import chi2
 
 from ..config import TrackerConfig
 from ..geometry import wrap_angle
+from ..jit import available as jit_available
 from ..models.sensor import Detections, innovation
+from .ekf_kernel import iekf_update
 from .misses import MissLedger, id_to_position_map
 from .visibility import condition_on_misses, pose_margins
 from .mixture import GaussianMixtureBelief, merge_modes
@@ -56,6 +58,7 @@ class MultiHypothesisTracker:
         # misses ("new_information"), or of detections' visibility ("conditioned" misses)
         self.keeps_accounts = (cfg.weight_model == "detection"
                                and "new_information" in (cfg.miss_charge, cfg.hit_charge))
+        self.use_kernel = jit_available()  # the compiled measurement update (m3p.belief.ekf_kernel)
 
     # --------------------------------------------------------------- single belief
     def step(self, belief: GaussianMixtureBelief, u, det: Detections, merge: bool = True,
@@ -399,7 +402,17 @@ class MultiHypothesisTracker:
         update (``iekf_iterations`` relinearisations of h about the new estimate: the first
         scans after initialization can be 10 degrees off, where one linearisation is
         overconfident), with the Joseph form P = (I - K H) P (I - K H)^T + K R K^T, which keeps
-        P symmetric PD where the short form loses it to round-off."""
+        P symmetric PD where the short form loses it to round-off. R (pairs, 2, 2) is diagonal.
+        Compiled, mode by mode, where numba is installed (:mod:`m3p.belief.ekf_kernel`)."""
+        if self.use_kernel:
+            order = np.argsort(f_of_pair, kind="stable")
+            modes, start = np.unique(f_of_pair[order], return_index=True)
+            iekf_update(fm, fP, modes, np.append(start, len(order)), self.sensor.lm_xy[l_of_pair[order]], z[order],
+                        R[order][:, [0, 1], [0, 1]], self.cfg.iekf_iterations)
+            return fm, fP
+        return self._ekf_update_numpy(fm, fP, f_of_pair, l_of_pair, R, z)
+
+    def _ekf_update_numpy(self, fm, fP, f_of_pair, l_of_pair, R, z):
         order = np.argsort(f_of_pair, kind="stable")
         f_sorted = f_of_pair[order]
         modes, start, counts = np.unique(f_sorted, return_index=True, return_counts=True)
