@@ -19,6 +19,22 @@ def test_motion_jacobians_match_numerical(theta):
     np.testing.assert_allclose(m.df_dw(x, u), Jw, atol=1e-6)
 
 
+def test_the_written_out_covariance_step_is_F_P_Ft_plus_G_Q_Gt():
+    m = UnicycleModel(MotionConfig())
+    rng = np.random.default_rng(0)
+    x = np.column_stack([rng.uniform(0, 3, (5, 40)).ravel(), rng.uniform(0, 3, 200), rng.uniform(-np.pi, np.pi, 200)])
+    x = x.reshape(5, 40, 3)
+    A = rng.normal(0, 0.1, (5, 40, 3, 3))
+    P = A @ np.swapaxes(A, -1, -2)
+    u = np.column_stack([rng.uniform(-0.5, 0.5, 5), rng.uniform(-0.6, 0.6, 5)])[:, None, :]  # one per batch
+    for dt in (None, 0.37):
+        F, G, Q = m.df_dx(x, u, dt), m.df_dw(x, u, dt), m.Q(u)
+        want = F @ P @ np.swapaxes(F, -1, -2) + G @ Q @ np.swapaxes(G, -1, -2)
+        got = m.covariance_step(x, P, u, dt)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+        np.testing.assert_array_equal(got, np.swapaxes(got, -1, -2))
+
+
 def test_motion_noise_grows_with_speed():
     m = UnicycleModel(MotionConfig())
     s0, s1 = m.noise_std(np.array([0.0, 0.0])), m.noise_std(np.array([0.5, -0.6]))

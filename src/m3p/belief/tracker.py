@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from scipy.special import logsumexp, ndtr
+from scipy.special import ndtr
 from scipy.stats import chi2
 
 from ..config import TrackerConfig
@@ -171,13 +171,8 @@ class MultiHypothesisTracker:
         """EKF predict. u broadcasts against means[..., :2]; dt defaults to the model's."""
         u = np.broadcast_to(np.asarray(u, dtype=float)[..., None, :] if np.ndim(u) == means.ndim - 1 else u,
                             means.shape[:-1] + (2,))
-        F = self.motion.df_dx(means, u, dt)
-        G = self.motion.df_dw(means, u, dt)
-        Q = self.motion.Q(u)
-        means = self.motion.f(means, u, dt=dt)
-        covs = F @ covs @ np.swapaxes(F, -1, -2) + G @ Q @ np.swapaxes(G, -1, -2)
-        covs = 0.5 * (covs + np.swapaxes(covs, -1, -2))  # symmetrise against round-off
-        return means, covs
+        covs = self.motion.covariance_step(means, covs, u, dt)  # F P F^T + G Q G^T
+        return self.motion.f(means, u, dt=dt), covs
 
     def step_batch(self, means, covs, log_w, beta, alive, u, det_ids, det_z, temper: float | None = None,
                    dt: float | None = None, misses: MissLedger | None = None, finish: bool = True):
@@ -358,10 +353,9 @@ class MultiHypothesisTracker:
         return np.log(p_det) + log_new, MissLedger.of_pairs(keys, v_min, np.zeros((len(keys), 0)))
 
     def _normalise_and_prune(self, log_w, alive):
-        log_w = log_w - logsumexp(log_w, axis=1, keepdims=True)
+        log_w = _log_normalised(log_w)
         alive = alive & self._survivors(log_w, alive)
-        log_w = np.where(alive, log_w, -np.inf)
-        return log_w - logsumexp(log_w, axis=1, keepdims=True), alive
+        return _log_normalised(np.where(alive, log_w, -np.inf)), alive
 
     def _survivors(self, log_w, alive):
         """Prune w <= delta_w (paper). While the uniform weight 1/M is itself below delta_w
@@ -450,6 +444,15 @@ class MultiHypothesisTracker:
         fm[modes] = x
         fP[modes] = 0.5 * (P + np.swapaxes(P, 1, 2))
         return fm, fP
+
+
+def _log_normalised(log_w):
+    """Rows (B, M) of log-weights minus each row's log-sum-exp (scipy's logsumexp, for the
+    planner's thousands of small batches, costs several times the arithmetic)."""
+    m = log_w.max(axis=1, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore"):
+        return log_w - (m + np.log(np.exp(log_w - m).sum(axis=1, keepdims=True)))
 
 
 def _sandwich_2x3(H, P):

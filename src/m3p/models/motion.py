@@ -59,6 +59,28 @@ class UnicycleModel:
         G[..., 2, 1] = dt
         return G
 
+    def covariance_step(self, x, P, u, dt: float | None = None):
+        """F P F^T + G Q G^T of one EKF prediction from poses x (..., 3) with covariances P
+        (..., 3, 3), written out: F = I but for F[0, 2] and F[1, 2], G has three entries and Q
+        is diagonal, so each entry is a few multiply-adds (batched 3 x 3 products on 10^4
+        poses cost several times more). Symmetric by construction."""
+        dt = self.dt if dt is None else dt
+        x, P, u = np.asarray(x, dtype=float), np.asarray(P, dtype=float), np.asarray(u, dtype=float)
+        c, s = np.cos(x[..., 2]), np.sin(x[..., 2])
+        f0, f1 = -u[..., 0] * dt * s, u[..., 0] * dt * c  # F[0, 2], F[1, 2]
+        std = self.noise_std(u)
+        q0, q1 = (std[..., 0] * dt) ** 2, (std[..., 1] * dt) ** 2
+        p02, p12, p22 = P[..., 0, 2], P[..., 1, 2], P[..., 2, 2]
+        out = np.empty(np.broadcast_shapes(P.shape, u.shape[:-1] + (3, 3)))
+        out[..., 0, 0] = P[..., 0, 0] + 2.0 * f0 * p02 + f0 * f0 * p22 + q0 * c * c
+        out[..., 1, 1] = P[..., 1, 1] + 2.0 * f1 * p12 + f1 * f1 * p22 + q0 * s * s
+        out[..., 0, 1] = P[..., 0, 1] + f0 * p12 + f1 * p02 + f0 * f1 * p22 + q0 * c * s
+        out[..., 0, 2] = p02 + f0 * p22
+        out[..., 1, 2] = p12 + f1 * p22
+        out[..., 2, 2] = p22 + q1
+        out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = out[..., 0, 1], out[..., 0, 2], out[..., 1, 2]
+        return out
+
     def noise_std(self, u):
         """(..., 2) standard deviations of (n_v, n_omega) for controls u."""
         u = np.asarray(u, dtype=float)
