@@ -1,5 +1,6 @@
 """Compiled kernels (numba) and the numpy paths they replace give the same answers, bit for bit,
-so that installing numba changes the speed of an episode and nothing else."""
+so that installing numba changes the speed of an episode and nothing else; the one exception,
+the tracker's measurement update (another solver), equals its numpy path to round-off."""
 
 import numpy as np
 import pytest
