@@ -106,11 +106,10 @@ def _grow(a, cap):
     return b
 
 
-@njit(inline="always")
-def _close_one(means, covs, i, j, threshold):
-    """:func:`_close` of one pair, with the same floating-point operations in the same order."""
-    a, b, c = covs[i, 0, 0] + covs[j, 0, 0], covs[i, 0, 1] + covs[j, 0, 1], covs[i, 0, 2] + covs[j, 0, 2]
-    d, e, f = covs[i, 1, 1] + covs[j, 1, 1], covs[i, 1, 2] + covs[j, 1, 2], covs[i, 2, 2] + covs[j, 2, 2]
+def _quad_form(a, b, c, d, e, f, x, y, z):
+    """r^T S^-1 r for the symmetric S = [[a, b, c], [b, d, e], [c, e, f]] and r = (x, y, z), by
+    the adjugate: on arrays (the numpy path) and, compiled, on numbers (the grid search), the
+    same operations in the same order."""
     A = d * f - e * e
     B = c * e - b * f
     C = b * e - c * d
@@ -118,9 +117,20 @@ def _close_one(means, covs, i, j, threshold):
     E = b * c - a * e
     F = a * d - b * b
     det = a * A + b * B + c * C
-    x, y, z = means[i, 0] - means[j, 0], means[i, 1] - means[j, 1], wrap_scalar(means[i, 2] - means[j, 2])
     q = A * x * x + D * y * y + F * z * z + 2.0 * (B * x * y + C * x * z + E * y * z)
-    return q / det < threshold
+    return q / det
+
+
+_quad_form_one = njit(inline="always")(_quad_form)
+
+
+@njit(inline="always")
+def _close_one(means, covs, i, j, threshold):
+    """:func:`_close` of one pair."""
+    q = _quad_form_one(covs[i, 0, 0] + covs[j, 0, 0], covs[i, 0, 1] + covs[j, 0, 1], covs[i, 0, 2] + covs[j, 0, 2],
+                       covs[i, 1, 1] + covs[j, 1, 1], covs[i, 1, 2] + covs[j, 1, 2], covs[i, 2, 2] + covs[j, 2, 2],
+                       means[i, 0] - means[j, 0], means[i, 1] - means[j, 1], wrap_scalar(means[i, 2] - means[j, 2]))
+    return q < threshold
 
 
 def _tree_search(pts, th_box, periodic, means, covs, threshold):
@@ -159,17 +169,6 @@ def _close(means, covs, i, j, threshold):
 
 
 def _quad_inv_3x3(S, r):
-    """r^T S^-1 r for stacks of symmetric (3, 3) S and (3,) r, by the adjugate (batched
-    np.linalg.solve on 10^5 tiny systems costs more than the arithmetic)."""
-    a, b, c = S[:, 0, 0], S[:, 0, 1], S[:, 0, 2]
-    d, e, f = S[:, 1, 1], S[:, 1, 2], S[:, 2, 2]
-    A = d * f - e * e
-    B = c * e - b * f
-    C = b * e - c * d
-    D = a * f - c * c
-    E = b * c - a * e
-    F = a * d - b * b
-    det = a * A + b * B + c * C
-    x, y, z = r[:, 0], r[:, 1], r[:, 2]
-    q = A * x * x + D * y * y + F * z * z + 2.0 * (B * x * y + C * x * z + E * y * z)
-    return q / det
+    """r^T S^-1 r for stacks of symmetric (3, 3) S and (3,) r (batched np.linalg.solve on 10^5
+    tiny systems costs more than the arithmetic)."""
+    return _quad_form(S[:, 0, 0], S[:, 0, 1], S[:, 0, 2], S[:, 1, 1], S[:, 1, 2], S[:, 2, 2], r[:, 0], r[:, 1], r[:, 2])
