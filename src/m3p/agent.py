@@ -304,8 +304,9 @@ class LocalizationAgent:
         detector fired (the agent was reset)."""
         foreseen = None
         if bumped:  # the bumper stopped the last command: evidence for the modes that expected it
-            foreseen = bool(self.tracker.bump_foreseen(self.belief, self._last_cmd, self.world, dt=dt).any())
-            self.belief = self.tracker.bump(self.belief, self._last_cmd, self.world, dt=dt)
+            predicts = self.tracker.bump_foreseen(self.belief, self._last_cmd, self.world, dt=dt)
+            foreseen = bool(predicts.any())
+            self.belief = self.tracker.bump(self.belief, self._last_cmd, self.world, dt=dt, foreseen=predicts)
             # back off, then replan; a back-off that bumped too turns instead
             wedged = isinstance(self.policy, BumpRecovery) and not self.policy.wedged
             self.policy = BumpRecovery(self._last_cmd, self.world.motion, wedged=wedged)

@@ -74,9 +74,7 @@ def _grid_pairs(order, keys, start, ny, n_th, t_offsets, means, covs, threshold)
     n = 0
     for c in range(n_cells):
         k = keys[c]
-        t = k % n_th
-        y = (k // n_th) % ny
-        x = k // (n_th * ny)
+        t, y, x = k % n_th, (k // n_th) % ny, k // (n_th * ny)
         for dx in range(-1, 2):
             for dy in range(-1, 2):
                 for dt in t_offsets:
@@ -84,19 +82,25 @@ def _grid_pairs(order, keys, start, ny, n_th, t_offsets, means, covs, threshold)
                     if k2 < k or y + dy < 0 or y + dy >= ny:
                         continue  # (a pair of cells is visited from its lower key)
                     c2 = np.searchsorted(keys, k2)
-                    if c2 >= n_cells or keys[c2] != k2:
-                        continue
-                    for a in range(start[c], start[c + 1]):
-                        b0 = a + 1 if c2 == c else start[c2]
-                        for b in range(b0, start[c2 + 1]):
-                            i, j = order[a], order[b]
-                            if _close_one(means, covs, i, j, threshold):
-                                if n == cap:
-                                    cap *= 2
-                                    out_i, out_j = _grow(out_i, cap), _grow(out_j, cap)
-                                out_i[n], out_j[n] = min(i, j), max(i, j)
-                                n += 1
+                    if c2 < n_cells and keys[c2] == k2:
+                        out_i, out_j, n = _cell_pairs(c, c2, order, start, means, covs, threshold, out_i, out_j, n)
     return out_i[:n], out_j[:n]
+
+
+@njit(inline="always")
+def _cell_pairs(c, c2, order, start, means, covs, threshold, out_i, out_j, n):
+    """The close pairs between cells c and c2 (within c, each pair once), appended from n;
+    returns the buffers (doubled when full) and the new count."""
+    for a in range(start[c], start[c + 1]):
+        b0 = a + 1 if c2 == c else start[c2]
+        for b in range(b0, start[c2 + 1]):
+            i, j = order[a], order[b]
+            if _close_one(means, covs, i, j, threshold):
+                if n == out_i.shape[0]:
+                    out_i, out_j = _grow(out_i, 2 * n), _grow(out_j, 2 * n)
+                out_i[n], out_j[n] = min(i, j), max(i, j)
+                n += 1
+    return out_i, out_j, n
 
 
 @njit

@@ -41,7 +41,7 @@ def _iekf(fm, fP, modes, start, lxy, z, r_var, iterations):
     HP = np.zeros((n2, 3))
     K = np.zeros((3, n2))
     x0, x, dx = np.empty(3), np.empty(3), np.empty(3)
-    P = np.empty((3, 3))
+    P, A, AP, out = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
     for g in range(modes.shape[0]):
         m, a0 = modes[g], start[g]
         k2 = 2 * (start[g + 1] - a0)
@@ -60,7 +60,10 @@ def _iekf(fm, fP, modes, start, lxy, z, r_var, iterations):
                     s += K[c, q] * r[q]
                 x[c] = x0[c] + s
             x[2] = wrap_scalar(x[2])
-        _joseph(P, H, K, r_var, a0, k2, fP, m)
+        _joseph(P, H, K, r_var, a0, k2, A, AP, out)
+        for c in range(3):
+            for d in range(3):
+                fP[m, c, d] = 0.5 * (out[c, d] + out[d, c])
         for c in range(3):
             fm[m, c] = x[c]
 
@@ -111,26 +114,20 @@ def _gain(P, H, r_var, a0, k2, HP, S, K):
 
 
 @njit(inline="always")
-def _joseph(P, H, K, r_var, a0, k2, fP, m):
-    """fP[m] = (I - K H) P (I - K H)^T + K R K^T, symmetrised."""
-    A = np.empty((3, 3))
+def _joseph(P, H, K, r_var, a0, k2, A, AP, out):
+    """out = (I - K H) P (I - K H)^T + K R K^T (A and AP: scratch)."""
     for c in range(3):
         for d in range(3):
             s = 0.0
             for q in range(k2):
                 s += K[c, q] * H[q, d]
             A[c, d] = (1.0 if c == d else 0.0) - s
-    AP = np.empty((3, 3))
     for c in range(3):
         for d in range(3):
             AP[c, d] = A[c, 0] * P[0, d] + A[c, 1] * P[1, d] + A[c, 2] * P[2, d]
-    out = np.empty((3, 3))
     for c in range(3):
         for d in range(3):
             s = AP[c, 0] * A[d, 0] + AP[c, 1] * A[d, 1] + AP[c, 2] * A[d, 2]
             for q in range(k2):
                 s += K[c, q] * r_var[a0 + q // 2, q % 2] * K[d, q]
             out[c, d] = s
-    for c in range(3):
-        for d in range(3):
-            fP[m, c, d] = 0.5 * (out[c, d] + out[d, c])

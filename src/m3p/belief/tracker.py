@@ -141,15 +141,17 @@ class MultiHypothesisTracker:
         rest; used by the stationary initialization)."""
         return self.step(belief, np.zeros(2), det, merge=merge, temper=temper)
 
-    def bump(self, belief: GaussianMixtureBelief, u, world, dt: float | None = None) -> GaussianMixtureBelief:
+    def bump(self, belief: GaussianMixtureBelief, u, world, dt: float | None = None,
+             foreseen: np.ndarray | None = None) -> GaussianMixtureBelief:
         """Weight update for a bumper contact: the robot tried control u and was stopped (it did
         not move, so the caller then steps the tracker with zero controls). A mode that
         predicts the contact (its mean moved by u comes within the robot radius plus a margin
         of a wall; the step lasts ``dt``, default the model's) keeps its weight; one whose step would have been clear gets
-        ``bump_free_likelihood``. Weights stay normalised; no mode is removed here."""
+        ``bump_free_likelihood``. Weights stay normalised; no mode is removed here.
+        ``foreseen``: :meth:`bump_foreseen` of the same arguments, where the caller has it."""
         if len(belief) == 0:
             return belief
-        predicts = self.bump_foreseen(belief, u, world, dt)
+        predicts = self.bump_foreseen(belief, u, world, dt) if foreseen is None else foreseen
         lw = belief.log_weights + np.where(predicts, 0.0, np.log(self.cfg.bump_free_likelihood))
         return GaussianMixtureBelief(belief.means, belief.covs, lw, belief.beta, belief.ids, belief.misses)
 
