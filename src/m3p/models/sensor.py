@@ -96,7 +96,8 @@ class LandmarkSensor:
         for l, k in enumerate(near):  # one-off, at construction
             idx[l, :len(k)] = k
         self._occ_idx = idx
-        key = cache_key("polar-v2", self.world.content_hash(), self._reach, self.N_BINS, self.PVS_CELL)
+        key = cache_key("polar-v3", self.world.content_hash(), self._reach, self.N_BINS, self.PVS_CELL,
+                        self.PVS_SHIFT)
         data = load_or_build("visibility", key, self._build_polar)
         self._tmin, self._tmax = data["tmin"], data["tmax"]
         self._pvs = data["pvs"]
@@ -105,6 +106,10 @@ class LandmarkSensor:
 
     N_BINS = 2048
     PVS_CELL = 0.1  # m, cell of the potentially-visible-set grid
+    # m: the set holds what a point up to this far from its cell may see, so that the soft
+    # edge's sideways test points (the tracker shifts them by at most 0.1 m) keep their views;
+    # a pose shifted farther tests every landmark
+    PVS_SHIFT = 0.1
 
     def _build_polar(self):
         nb = self.N_BINS
@@ -122,17 +127,18 @@ class LandmarkSensor:
 
     def _build_pvs(self, tmax):
         """Potentially visible set per grid cell: the landmarks that some point of the cell may
-        see, whatever the heading (conservative: the cell's nearest distance to the landmark
-        against the greatest free distance over the polar bins the cell spans). visible() then
+        see, whatever the heading, from anywhere within PVS_SHIFT of the cell (conservative: the
+        grown cell's nearest distance to the landmark against the greatest free distance over
+        the polar bins it spans). visible() then
         tests only these, never changing its answer. Returns (pvs (cells, Kc) ascending landmark
         indices padded with L, (nx, ny))."""
         b = self.world.bounds
-        c = self.PVS_CELL
+        c, e = self.PVS_CELL, self.PVS_SHIFT
         nx = max(1, int(np.ceil((b[2] - b[0]) / c)))
         ny = max(1, int(np.ceil((b[3] - b[1]) / c)))
         nb = self.N_BINS
         L = len(self.lm_xy)
-        reach_cells = int(np.ceil(self._reach / c)) + 1
+        reach_cells = int(np.ceil((self._reach + e) / c)) + 1
         cells, lms = [], []
         for l in range(L):  # one-off precompute, vectorised over the cells within reach of l
             lx, ly = self.lm_xy[l]
@@ -140,12 +146,13 @@ class LandmarkSensor:
             jy = np.arange(max(0, int((ly - b[1]) / c) - reach_cells), min(ny, int((ly - b[1]) / c) + reach_cells + 1))
             gx, gy = np.meshgrid(jx, jy, indexing="ij")
             cell = (gx * ny + gy).ravel()  # cell index = ix * ny + iy
-            x0, y0 = b[0] + c * gx.ravel(), b[1] + c * gy.ravel()  # cell lower corners
-            corners = np.stack([np.stack([x0 + ox, y0 + oy], -1) for ox in (0, c) for oy in (0, c)], 1)
-            ddx = np.maximum(np.maximum(x0 - lx, 0.0), lx - (x0 + c))
-            ddy = np.maximum(np.maximum(y0 - ly, 0.0), ly - (y0 + c))
+            x0, y0 = b[0] + c * gx.ravel() - e, b[1] + c * gy.ravel() - e  # grown cells' lower corners
+            w = c + 2 * e
+            corners = np.stack([np.stack([x0 + ox, y0 + oy], -1) for ox in (0, w) for oy in (0, w)], 1)
+            ddx = np.maximum(np.maximum(x0 - lx, 0.0), lx - (x0 + w))
+            ddy = np.maximum(np.maximum(y0 - ly, 0.0), ly - (y0 + w))
             dmin = np.hypot(ddx, ddy)
-            ref = np.arctan2(y0 + c / 2 - ly, x0 + c / 2 - lx)
+            ref = np.arctan2(y0 + w / 2 - ly, x0 + w / 2 - lx)
             ang = ref[:, None] + angle_diff(np.arctan2(corners[..., 1] - ly, corners[..., 0] - lx), ref[:, None])
             k = np.floor((ang + np.pi) * (nb / (2 * np.pi))).astype(np.int64)
             lo, hi = k.min(axis=1), k.max(axis=1)
@@ -262,14 +269,14 @@ class LandmarkSensor:
             e = np.zeros(0, dtype=np.int64)
             return e, e.copy(), np.zeros((0, 2)), np.zeros(0)
         if self.use_kernel:
-            use_pvs, cell = self._pvs_cells(poses, rmax, chunk)
+            use_pvs, cell = self._pvs_cells(poses, rmax, shift, per_pose=True)
             return visibility_kernel.visible_pairs(
                 poses, rmax, fov, shift, use_pvs, cell, self._pvs_or_empty, self.lm_xy, self._facing, self._normal,
                 self._cos_incidence, self._tmin, self._tmax, self.N_BINS, self._segs, self._occ_idx, self._tol,
                 bearings=bearings)
         for s in range(0, len(poses), chunk):
             p = poses[s:s + chunk]
-            n, l, dx, dy, r2 = self._in_range(p, rmax)
+            n, l, dx, dy, r2 = self._in_range(p, rmax, None if shift is None else shift[s:s + chunk])
             b = wrap_angle(np.arctan2(dy, dx) - p[n, 2])
             keep = np.abs(b) <= fov[s + n]
             if self._facing.any():
@@ -289,9 +296,11 @@ class LandmarkSensor:
             out_c.append(clear[ok])
         return np.concatenate(out_n), np.concatenate(out_l), np.concatenate(out_z), np.concatenate(out_c)
 
-    def _pvs_cells(self, poses, rmax, chunk):
+    def _pvs_cells(self, poses, rmax, shift, per_pose: bool):
         """(use_pvs (N,), cell (N,)): which poses test only their cell's potentially visible
-        set (per chunk of poses: where all of them are inside the bounds), and their cells."""
+        set, and their cells: those inside the bounds whose test points (``shift`` (N,) or
+        None) stay within PVS_SHIFT. ``per_pose`` (the compiled path): each such pose; else all
+        or none (the numpy path gathers one batch's rows at once)."""
         N = len(poses)
         use = np.zeros(N, dtype=bool)
         cell = np.zeros(N, dtype=np.int64)
@@ -302,8 +311,9 @@ class LandmarkSensor:
         ix = np.floor((poses[:, 0] - b[0]) / self.PVS_CELL)
         iy = np.floor((poses[:, 1] - b[1]) / self.PVS_CELL)
         inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-        for s in range(0, N, chunk):
-            use[s:s + chunk] = inside[s:s + chunk].all()
+        if shift is not None:
+            inside &= shift <= self.PVS_SHIFT
+        use = inside if per_pose else np.full(N, bool(inside.all()))
         cell[use] = (ix[use] * ny + iy[use]).astype(np.int64)
         return use, cell
 
@@ -317,12 +327,12 @@ class LandmarkSensor:
         cos_in = -(dx * self._normal[l, 0] + dy * self._normal[l, 1]) / np.sqrt(np.maximum(r2, 1e-18))
         return ~self._facing[l] | (cos_in >= self._cos_incidence)
 
-    def _in_range(self, p, rmax):
+    def _in_range(self, p, rmax, shift=None):
         """(pose, landmark) pairs within rmax, ordered by pose then landmark, with the offsets
-        and squared range. Poses inside the bounds test only their cell's potentially visible
-        set; any other pose tests every landmark."""
+        and squared range. A batch of poses inside the bounds (and shifts within PVS_SHIFT)
+        tests only their cells' potentially visible sets; any other tests every landmark."""
         pvs = self._pvs
-        use, cell = self._pvs_cells(p, rmax, len(p))
+        use, cell = self._pvs_cells(p, rmax, shift, per_pose=False)
         if len(p) and use.all():
             if self._pvs_xy is None:  # one row gather per pose (the compiled path reads pvs itself)
                 pad = np.concatenate([self.lm_xy, [[1e9, 1e9]]], axis=0)
