@@ -1,6 +1,8 @@
 """Compiled kernels (numba) and the numpy paths they replace give the same answers, bit for bit,
-so that installing numba changes the speed of an episode and nothing else; the one exception,
-the tracker's measurement update (another solver), equals its numpy path to round-off."""
+so that installing numba changes the speed of an episode and nothing else; the two exceptions,
+the tracker's measurement update (another solver, equal to round-off) and the planner's goal
+search (A*, the same distances; where shortest paths tie it may keep another), are tested for
+what they keep."""
 
 import numpy as np
 import pytest
@@ -85,25 +87,64 @@ def test_the_compiled_shortcut_keeps_the_numpy_vertices():
     assert n_paths >= 8
 
 
-def test_a_search_bounded_by_its_goals_gives_the_unbounded_paths(building):
+def _searches(building, n_starts=6):
+    """(planner, start, free goals within the neighbourhood radius) on each world."""
     for world in _worlds(building):
         cfg = Config().planner
         gp = GridPlanner(FreeGrid(world, cfg.grid_resolution, cfg.clearance_margin))
         rng = np.random.default_rng(1)
-        starts = world.sample_free(6, rng=rng, margin=0.05)
-        cut_short = 0
-        for s in starts:
+        for s in world.sample_free(n_starts, rng=rng, margin=0.05):
             goals = s[None, :] + np.column_stack([rng.uniform(-1.2, 1.2, (8, 2)), np.zeros(8)])
-            goals = goals[gp.grid.free_many(goals)]
-            bounded, full = gp.from_start(s, goals), gp.from_start(s)
-            reached = np.isfinite(bounded[0])
-            cut_short += int(reached.sum() < np.isfinite(full[0]).sum())
-            np.testing.assert_array_equal(bounded[0][reached], full[0][reached])
-            np.testing.assert_array_equal(bounded[1][reached], full[1][reached])
-            for g in goals:
-                if np.isfinite(full[0][gp.cell(g)]):
-                    np.testing.assert_array_equal(gp.path(bounded, g), gp.path(full, g))
-        assert cut_short >= 3, world.source  # the bound does stop the search early
+            yield world, gp, s, goals[gp.grid.free_many(goals)]
+
+
+def test_scipys_search_bounded_by_its_goals_gives_the_unbounded_paths(building, monkeypatch):
+    import m3p.planning.paths as paths
+
+    monkeypatch.setattr(paths, "jit_available", lambda: False)  # the path taken without numba
+    cut_short = {}
+    for world, gp, s, goals in _searches(building):
+        bounded, full = gp.from_start(s, goals), gp.from_start(s)
+        reached = np.isfinite(bounded[0])
+        cut_short[world.source] = cut_short.get(world.source, 0) + int(reached.sum() < np.isfinite(full[0]).sum())
+        np.testing.assert_array_equal(bounded[0][reached], full[0][reached])
+        np.testing.assert_array_equal(bounded[1][reached], full[1][reached])
+        for g in goals:
+            if np.isfinite(full[0][gp.cell(g)]):
+                np.testing.assert_array_equal(gp.path(bounded, g), gp.path(full, g))
+    assert min(cut_short.values()) >= 3, cut_short  # the bound does stop the search early
+
+
+def test_the_compiled_goal_search_settles_shortest_distances_and_paths(building):
+    from m3p.planning.paths import path_length
+
+    settled_share, n_goals = [], 0
+    for world, gp, s, goals in _searches(building):
+        (dist, pred, s_used, _), full = gp.from_start(s, goals), gp.from_start(s, None)
+        settled = np.flatnonzero(np.isfinite(dist))
+        settled_share.append(len(settled) / np.isfinite(full[0]).sum())
+        np.testing.assert_array_equal(dist[settled], full[0][settled])  # the same sums, to the bit
+        # every settled cell's predecessor is a neighbour one edge shorter: a shortest path
+        ny, res = gp.grid.ny, gp.grid.res
+        inner = settled[pred[settled] >= 0]
+        p = pred[inner].astype(np.int64)
+        step = np.abs(inner // ny - p // ny) + np.abs(inner % ny - p % ny)
+        assert np.all((np.abs(inner // ny - p // ny) <= 1) & (np.abs(inner % ny - p % ny) <= 1))
+        edge = np.where(step == 2, res * np.hypot(1, 1), res)
+        np.testing.assert_allclose(dist[inner], dist[p] + edge, rtol=0, atol=1e-12)
+        assert np.all(np.isfinite(dist[p]))
+        for g in goals:  # each reachable goal is settled, and its path is as long as scipy's
+            c = gp.cell(g)
+            assert np.isfinite(dist[c]) == np.isfinite(full[0][c])
+            if np.isfinite(full[0][c]):
+                n_goals += 1
+                ours, theirs = gp.path((dist, pred, s_used, []), g), gp.path(full, g)
+                assert np.allclose(ours[0], theirs[0]) and np.allclose(ours[-1], theirs[-1])
+                # a shortcut of a shortest grid path (between cell centres: the start and the
+                # goal lie up to half a cell's diagonal off theirs)
+                assert path_length(ours) <= dist[c] + res * np.sqrt(2) + 1e-9
+    assert n_goals >= 50
+    assert np.median(settled_share) < 0.5  # it stops well before the whole free space
 
 
 def test_the_compiled_clearance_equals_the_numpy_one(building):

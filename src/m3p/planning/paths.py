@@ -16,6 +16,7 @@ import numpy as np
 
 from ..errors import PlanningError
 from ..jit import available as jit_available, njit
+from .grid_search import goal_search
 
 _ompl = None
 
@@ -276,10 +277,12 @@ class GridPlanner:
     def from_start(self, start, goals=None):
         """Dijkstra from start: (distances to every cell, predecessors, start used, prefix).
 
-        With ``goals`` (K, >=2), the search stops at twice the farthest goal's straight-line
-        distance plus a metre (far cells then read inf); where some free goal lies beyond that,
-        it runs again to four times that, then unbounded. The cells it reaches get the distances
-        and predecessors of the unbounded search (checked: tests/test_kernels.py)."""
+        With ``goals`` (K, >=2) the search stops early and the cells it did not settle read inf.
+        Compiled (:mod:`m3p.planning.grid_search`): once every goal is settled; its distances
+        are the unbounded search's, its paths as short (ties may keep another). Without numba:
+        at twice the farthest goal's straight-line distance plus a metre, again at four times
+        that where some free goal lies beyond, then unbounded; the cells it reaches get the
+        unbounded search's distances and predecessors (checked: tests/test_kernels.py)."""
         from scipy.sparse.csgraph import dijkstra
 
         s = np.asarray(start, dtype=float)[:2]
@@ -294,6 +297,9 @@ class GridPlanner:
         if goals is not None and len(goals):
             g = np.asarray(goals, dtype=float)[:, :2]
             g = g[self.grid.free_many(g)]
+            if jit_available():
+                dist, pred = goal_search(self.grid.mask, float(self.grid.res), src, self.cells(g))
+                return dist, pred, s, prefix
             first = 2.0 * float(np.hypot(g[:, 0] - s[0], g[:, 1] - s[1]).max(initial=0.0)) + 1.0
             limits = [first, 4.0 * first, np.inf]
         for limit in limits:
