@@ -4,6 +4,8 @@ the tracker's measurement update (another solver, equal to round-off) and the pl
 search (A*, the same distances; where shortest paths tie it may keep another), are tested for
 what they keep."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -309,3 +311,30 @@ def test_the_compiled_measurement_update_equals_the_numpy_one_to_round_off():
         untouched = np.setdiff1d(np.arange(N), modes)
         np.testing.assert_array_equal(out[0][0][untouched], fm[untouched])
         assert not np.allclose(out[0][0][modes], fm[modes])  # the update did something
+
+
+def test_the_compiled_counting_tally_gives_the_numpy_estimate():
+    from m3p.agent import make_context
+    from m3p.belief import GaussianMixtureBelief
+    from m3p.planning.counting import estimate_candidates
+    from m3p.planning.m3p import M3PPlanner
+    from m3p.planning.policy import PathSet
+    from m3p.world.loader import world_from_dict
+
+    d = rooms_world(3, 4, seed=0)
+    world = world_from_dict(d, source="rooms-3x4")
+    cfg = Config()
+    ctx = make_context(world, dataclasses.replace(cfg, planner=cfg.planner.with_(exact_rollout_limit=0)))
+    p = np.array(d["start_pose"], dtype=float)
+    rng = np.random.default_rng(4)
+    means = np.array([[p[0] + k * 1.2, p[1] + r * 1.9, p[2]] for r in range(3) for k in range(4)])
+    means += np.column_stack([rng.normal(0, 0.05, (len(means), 2)), rng.normal(0, 0.1, len(means))])
+    b = GaussianMixtureBelief.uniform(means, np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2]))
+    c = M3PPlanner(ctx).plan(b, rng=np.random.default_rng(0)).candidates
+    paths = PathSet.from_paths([k.path for k in c], [k.target[2] for k in c])
+    out = [estimate_candidates(b, np.array([k.mode for k in c]), paths, ctx.controller, ctx.tracker, ctx.sensor,
+                               world, horizon_steps=ctx.horizon_steps, c_fail=1.0, time_weight=1e-3,
+                               use_kernel=kernel) for kernel in (False, True)]
+    assert len(c) >= 12 and out[0].removed.sum() > 0 and (out[0].removed < len(b) - 1).any()
+    for name in ("score", "gain", "collision_prob", "expected_time", "removed", "final_entropy"):
+        np.testing.assert_array_equal(getattr(out[0], name), getattr(out[1], name), err_msg=name)

@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 
+from ..jit import available as jit_available, njit
 from .infogain import Evaluation, _score, weight_entropy
 
 
@@ -33,8 +34,11 @@ def scans_to_prune(tracker_cfg) -> int:
 
 def estimate_candidates(belief, cand_modes, paths, controller, tracker, sensor, world, *, horizon_steps: int,
                         c_fail: float, time_weight: float, objective: str = "gain",
-                        rate_offset: float = 1.0) -> Evaluation:
-    """The Evaluation of :func:`m3p.planning.infogain.evaluate_candidates`, estimated by counting."""
+                        rate_offset: float = 1.0, use_kernel: bool | None = None) -> Evaluation:
+    """The Evaluation of :func:`m3p.planning.infogain.evaluate_candidates`, estimated by counting.
+    ``use_kernel``: each step's bookkeeping compiled (default where numba is installed) or in
+    numpy; the two give the same Evaluation."""
+    use_kernel = jit_available() if use_kernel is None else use_kernel
     M, C = len(belief), len(cand_modes)
     motion, dt = tracker.motion, tracker.motion.dt
     K = scans_to_prune(tracker.cfg)
@@ -60,16 +64,11 @@ def estimate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
         open_ = ended_at[a] == 0  # (A, M) truths still rolling
         hit = world.in_collision(xa.reshape(-1, 3)).reshape(len(a), M) & open_
         collided_at[a] = np.where(hit, t, collided_at[a])
-        sig = _signatures(sensor, xa.reshape(-1, 3), keys).reshape(len(a), M)
-        differs = (sig[:, :, None] != sig[:, None, :]) & open_[:, :, None]
-        mm = mismatch[a] + differs
-        mismatch[a] = mm
-        newly = (mm >= K) & (removed_at[a] == 0)
-        removed_at[a] = np.where(newly, t, removed_at[a])
-        left = M - (removed_at[a] > 0).sum(axis=2)  # (A, M) modes left under each truth
-        own_gone = removed_at[a][np.arange(len(a)), :, own[a]] > 0  # (A, M)
-        end = open_ & (hit | own_gone | (left <= 1) | done[:, None])
-        ended_at[a] = np.where(end, t, ended_at[a])
+        tally = _tally_kernel if use_kernel else _tally
+        need = (_needed_kernel if use_kernel else _needed)(a, open_, removed_at).ravel()
+        sig = np.zeros(len(a) * M, dtype=np.uint64)
+        sig[need] = _signatures(sensor, xa.reshape(-1, 3)[need], keys)
+        tally(a, sig.reshape(len(a), M), open_, hit, done, own, K, t, mismatch, removed_at, ended_at)
         driving[a[(ended_at[a] > 0).all(axis=1)]] = False
     ended_at = np.where(ended_at == 0, t, ended_at)
     removed = ((removed_at > 0) & (removed_at <= ended_at[:, :, None])).sum(axis=2).astype(float)
@@ -98,3 +97,60 @@ def _signatures(sensor, poses, keys):
     out = np.zeros(len(poses), dtype=np.uint64)
     np.add.at(out, n, keys[l])  # wrapping uint64 sums: a multiset hash
     return out
+
+
+def _needed(a, open_, removed_at):
+    """(A, M) the views a step needs: an open truth's, or a mode that some open truth keeps."""
+    kept = (open_[:, :, None] & (removed_at[a] == 0)).any(axis=1)
+    return open_ | kept
+
+
+def _tally(a, sig, open_, hit, done, own, K, t, mismatch, removed_at, ended_at):
+    """One step's bookkeeping, in place: under each open truth j, count the scans on which mode
+    k's view differed from j's, remove k at the K-th, and end j's rollout where the truth
+    collided, the candidate's own mode is gone, one mode is left or the policy is done."""
+    M = sig.shape[1]
+    differs = (sig[:, :, None] != sig[:, None, :]) & open_[:, :, None]
+    mm = mismatch[a] + differs
+    mismatch[a] = mm
+    newly = (mm >= K) & (removed_at[a] == 0)
+    removed_at[a] = np.where(newly, t, removed_at[a])
+    left = M - (removed_at[a] > 0).sum(axis=2)  # (A, M) modes left under each truth
+    own_gone = removed_at[a][np.arange(len(a)), :, own[a]] > 0  # (A, M)
+    end = open_ & (hit | own_gone | (left <= 1) | done[:, None])
+    ended_at[a] = np.where(end, t, ended_at[a])
+
+
+@njit
+def _needed_kernel(a, open_, removed_at):
+    A, M = open_.shape
+    need = np.empty((A, M), dtype=np.bool_)
+    for i in range(A):
+        c = a[i]
+        for k in range(M):
+            need[i, k] = open_[i, k]
+            j = 0
+            while not need[i, k] and j < M:
+                need[i, k] = open_[i, j] and removed_at[c, j, k] == 0
+                j += 1
+    return need
+
+
+@njit
+def _tally_kernel(a, sig, open_, hit, done, own, K, t, mismatch, removed_at, ended_at):
+    A, M = sig.shape
+    for i in range(A):
+        c = a[i]
+        for j in range(M):
+            if not open_[i, j]:
+                continue
+            left = 0
+            for k in range(M):
+                if sig[i, j] != sig[i, k]:
+                    mismatch[c, j, k] += 1
+                    if mismatch[c, j, k] >= K and removed_at[c, j, k] == 0:
+                        removed_at[c, j, k] = t
+                if removed_at[c, j, k] == 0:
+                    left += 1
+            if hit[i, j] or removed_at[c, j, own[c]] > 0 or left <= 1 or done[i]:
+                ended_at[c, j] = t
