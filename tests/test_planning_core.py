@@ -179,3 +179,39 @@ def test_the_scaling_beliefs_put_their_modes_in_free_look_alike_places():
         assert m.shape == (n, 3) and not w.in_collision(m[:, :2], margin=0.05).any()
         assert len(np.unique(np.round(m, 6), axis=0)) == n  # n distinct hypotheses
     assert abs(growth([8, 32, 128], [0.1, 1.6, 25.6]) - 2.0) < 1e-9
+
+
+def test_modes_left_out_of_a_wide_plan_are_priced_for_their_collisions(ctx):
+    """A belief wider than max_planning_modes is planned on its heaviest modes; each candidate
+    is also priced for the other modes' collisions over collision_check_steps (the window that
+    replan_reason watches): weight x c_fail / T for a mode that hits at step T."""
+    import copy
+
+    from m3p.planning.m3p import M3PPlanner
+    from m3p.planning.safety import unplanned_collisions
+
+    cfg = ctx.cfg
+    paths = PathSet.from_paths([_forward(A, 0.8)], [0.0])
+    far = B - [1.0, 0.0, 0.0]  # 1.25 m short of the wall: clear for 10 steps at 0.2 m/s
+    near = B + [0.05, 0.0, 0.0]  # 0.2 m short of it (the robot's radius is 0.13 m)
+    pen, prob = unplanned_collisions(A[None], np.array([far, near]), np.array([0.3, 0.1]), paths, ctx.controller,
+                                     ctx.motion, ctx.world, steps=cfg.collision_check_steps, c_fail=cfg.c_fail)
+    own, prog, x, hit = A[None].copy(), np.zeros(1), near[None].copy(), 0
+    for t in range(1, cfg.collision_check_steps + 1):  # the own mode's controls, replayed from `near`
+        u, prog, _ = ctx.controller.control(own, paths, prog)
+        own, x = ctx.motion.f(own, u), ctx.motion.f(x, u)
+        if not hit and ctx.world.in_collision(x)[0]:
+            hit = t
+    assert 0 < hit <= cfg.collision_check_steps
+    assert prob[0] == pytest.approx(0.1)
+    assert pen[0] == pytest.approx(0.1 * cfg.c_fail / hit)
+    # in the planner: the wide belief's decision reports collisions over the whole belief
+    b = GaussianMixtureBelief(np.array([A, B, near]), np.stack([P0] * 3), np.log([0.5, 0.3, 0.2]), np.zeros(3))
+    wide = copy.copy(ctx)
+    wide.cfg = cfg.with_(max_planning_modes=2)
+    d = M3PPlanner(wide).plan(b, rng=np.random.default_rng(0))
+    narrow = M3PPlanner(ctx).plan(b.subset(np.array([0, 1])), rng=np.random.default_rng(0))
+    assert d.planned_ids is not None and not d.fallback
+    assert max(c.collision_prob for c in d.candidates) >= 0.2 - 1e-9  # some candidate drives `near` into the wall
+    assert all(c.collision_prob >= 0.8 * n.collision_prob - 1e-12 for c, n in zip(d.candidates, narrow.candidates))
+    assert d.candidates[d.chosen].collision_prob == 0.0  # and the choice avoids it

@@ -20,6 +20,7 @@ from .counting import estimate_candidates
 from .infogain import evaluate_candidates
 from .paths import path_length, rrt_star
 from .policy import PathSet, SpinPolicy
+from .safety import unplanned_collisions
 from .targets import select_targets
 
 PATH_PLANNERS = ("grid", "rrtstar")
@@ -83,7 +84,7 @@ class M3PPlanner(SafePlanner):
         if len(belief) < 2:
             raise PlanningError("one mode: nothing to disambiguate")
         wide = len(belief) > cfg.max_planning_modes
-        belief = _heaviest(belief, cfg.max_planning_modes)
+        full, belief = belief, _heaviest(belief, cfg.max_planning_modes)
         targets = select_targets(belief, ctx.graph, ctx.world, ctx.sensor, cfg.neighbourhood_radius,
                                  per_mode=cfg.max_targets_per_mode)
         cands = []
@@ -117,13 +118,29 @@ class M3PPlanner(SafePlanner):
             ev = estimate_candidates(*args, **kw)
         else:
             ev = evaluate_candidates(*args, wall_cap=cfg.rollout_wall_cap, **kw)
-        best = int(np.argmax(ev.score))  # every candidate is evaluated at every replan
+        score, coll = ev.score, ev.collision_prob
+        if wide:
+            score, coll = self._with_unplanned(full, belief, cands, paths, score, coll)
+        best = int(np.argmax(score))  # every candidate is evaluated at every replan
         for k, c in enumerate(cands):
-            c.score, c.gain = float(ev.score[k]), float(ev.gain[k])
-            c.collision_prob, c.expected_time = float(ev.collision_prob[k]), float(ev.expected_time[k])
+            c.score, c.gain = float(score[k]), float(ev.gain[k])
+            c.collision_prob, c.expected_time = float(coll[k]), float(ev.expected_time[k])
         c = cands[best]
         return Decision(policy=ctx.path_policy(c.mode_id, c.path, c.target[2]), candidates=cands, chosen=best,
                         truncated=ev.truncated, estimated=estimated, planned_ids=belief.ids.copy() if wide else None)
+
+    def _with_unplanned(self, full, planned, cands, paths, score, coll):
+        """Scores and collision probabilities with the modes the plan was not made on priced
+        in (:mod:`m3p.planning.safety`), over ``collision_check_steps``: the planned belief's
+        scores less their collisions' penalty, in the planned belief's weights (the full
+        weights over the planned mass), and the collision probability over the whole belief."""
+        ctx, cfg = self.ctx, self.ctx.cfg
+        rest = ~np.isin(full.ids, planned.ids) & ~ctx.world.in_collision(full.means)
+        mass = float(np.exp(np.logaddexp.reduce(full.log_weights[np.isin(full.ids, planned.ids)])))
+        own = planned.means[[c.mode for c in cands]]
+        pen, hit = unplanned_collisions(own, full.means[rest], full.weights[rest], paths, ctx.controller,
+                                        ctx.motion, ctx.world, steps=cfg.collision_check_steps, c_fail=cfg.c_fail)
+        return score - pen / mass, mass * coll + hit
 
 
 def _heaviest(belief, k: int):
