@@ -319,12 +319,12 @@ class PlannerConfig(_Validated):
     max_targets_per_mode: int = 2  # candidates per mode (best targets by Alg. 2 + tie-breaks)
     # rollouts are exact (the tracker on candidates x modes mixtures) while candidates x modes^2
     # (mode-states per rollout step) stays at or under this; above, the gain is estimated by
-    # counting the hypotheses each candidate leaves (m3p.planning.counting). Measured: 16 modes
-    # and 32 candidates (8,192) replan exactly in about 1.3 s; 32 modes and 61 candidates
-    # (62,464) in 23 s; 52 modes and 102 candidates (276,000) took 30 s for 6 of their rollout
-    # steps. 20,000 was tried (the building, seeds 0-7): replans of 1-2 s, but seed 5 then chose
-    # estimated plans that bumped 341 times and never localized, where exact rollouts took 77 s
-    exact_rollout_limit: int = 150_000
+    # counting the hypotheses each candidate leaves (m3p.planning.counting). The cost of exact
+    # rollouts grows with it: 16 modes and 32 candidates (8,192) replan in about 1.3 s, 32
+    # modes and 61 candidates (62,464) in 13 s, so 10,000 keeps an exact replan near 2 s on a
+    # 2-core machine; the maze, the offices and 4 x 4 rooms (at most 16 modes planned) stay
+    # exact. 150,000 before (replans of up to 18 s on rooms 8 x 8)
+    exact_rollout_limit: int = 10_000
     # a belief wider than this is planned on its heaviest modes only (candidates, truths and
     # rollouts), which bounds a replan's memory and time; the tracker keeps every mode
     max_planning_modes: int = 64
