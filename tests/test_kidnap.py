@@ -27,6 +27,29 @@ def test_a_bump_favours_the_modes_that_expected_it(maze):
     assert np.isclose(nb.weights.sum(), 1.0) and len(nb) == 2  # evidence only: nobody removed here
 
 
+def test_a_bump_moves_the_modes_that_foresaw_it_to_the_wall(maze):
+    """A contact conditions each mode that foresaw it on where the wall is: a mode that put the
+    wall 1.5 cm beyond the robot's reach moves at least that far toward it and grows surer
+    across the wall; one that already reached it moves less (its far tail is cut); one in the
+    open keeps its mean."""
+    tr = MultiHypothesisTracker(UnicycleModel(maze.motion), LandmarkSensor(maze), TrackerConfig())
+    r, y0 = maze.robot_radius, maze.bounds[1]
+    u = np.array([0.25, 0.0])
+    step = 0.25 * maze.motion.dt  # facing the bottom wall: the step's length toward it
+    short = [3.4, y0 + r + step + 0.015, -np.pi / 2]  # the step would stop 1.5 cm short
+    touching = [3.6, y0 + r + step - 0.01, -np.pi / 2]
+    free = np.array(maze.sample_free(1, rng=np.random.default_rng(0), margin=0.5)[0])
+    b = GaussianMixtureBelief.uniform(np.array([short, touching, free]), P0)
+    foreseen = tr.bump_foreseen(b, u, maze)
+    assert foreseen.tolist() == [True, True, False]
+    nb = tr.bump(b, u, maze, foreseen=foreseen)
+    moved = b.means[:, 1] - nb.means[:, 1]  # toward the wall (-y)
+    assert 0.015 <= moved[0] <= 0.03 and abs(nb.means[0, 0] - short[0]) < 1e-9
+    assert nb.covs[0, 1, 1] < 0.5 * P0[1, 1]
+    assert 0.0 < moved[1] < 0.6 * moved[0]
+    np.testing.assert_array_equal(nb.means[2], b.means[2])
+
+
 def _info(n_matched, unexplained):
     return StepInfo(n_matched=np.asarray(n_matched), unexplained=np.asarray(unexplained, dtype=float))
 

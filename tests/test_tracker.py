@@ -197,3 +197,19 @@ def test_a_dense_prior_updated_in_chunks_equals_one_batch(monkeypatch, model):
     assert np.array_equal(whole.means, parts.means) and np.array_equal(whole.covs, parts.covs)
     assert info.pruned == info_c.pruned and np.array_equal(info.n_matched, info_c.n_matched)
     assert info.inconsistent == info_c.inconsistent and info.max_loglik == pytest.approx(info_c.max_loglik)
+
+
+def test_pruning_is_relative_to_the_heaviest_mode():
+    """A mode goes when its weight is at most delta_w times the heaviest's: in a wide belief
+    of near-equal modes one at a third of the heaviest stays (the paper's absolute rule, taken
+    below 1 / delta_w modes, pruned every mode a little under the mean), and one under
+    delta_w of the heaviest goes."""
+    w, s, tr = _setup([(1, 2.0, 1.0)])
+    n = 90
+    means = np.column_stack([np.linspace(0.5, 5.5, n), np.full(n, 3.0), np.zeros(n)])
+    raw = np.ones(n)
+    raw[10], raw[20] = 0.34, 0.005
+    b = GaussianMixtureBelief(means, np.stack([P0] * n), np.log(raw / raw.sum()), np.zeros(n))
+    assert b.weights[10] < tr.cfg.delta_w  # under the absolute threshold
+    nb, info = tr.update_only(b, Detections.empty(), merge=False)
+    assert info.pruned == [int(b.ids[20])] and len(nb) == n - 1

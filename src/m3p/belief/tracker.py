@@ -19,6 +19,7 @@ from ..config import TrackerConfig
 from ..geometry import wrap_angle
 from ..jit import available as jit_available
 from ..models.sensor import Detections, innovation
+from .contact import condition_on_contact
 from .ekf_kernel import iekf_update
 from .misses import MissLedger, id_to_position_map
 from .visibility import condition_on_misses, pose_margins
@@ -146,14 +147,22 @@ class MultiHypothesisTracker:
         """Weight update for a bumper contact: the robot tried control u and was stopped (it did
         not move, so the caller then steps the tracker with zero controls). A mode that
         predicts the contact (its mean moved by u comes within the robot radius plus a margin
-        of a wall; the step lasts ``dt``, default the model's) keeps its weight; one whose step would have been clear gets
-        ``bump_free_likelihood``. Weights stay normalised; no mode is removed here.
+        of a wall; the step lasts ``dt``, default the model's) keeps its weight and is conditioned
+        on the contact (:mod:`m3p.belief.contact`: the truth is as near the wall as the contact
+        says); one whose step would have been clear gets ``bump_free_likelihood``. Weights stay
+        normalised; no mode is removed here.
         ``foreseen``: :meth:`bump_foreseen` of the same arguments, where the caller has it."""
         if len(belief) == 0:
             return belief
         predicts = self.bump_foreseen(belief, u, world, dt) if foreseen is None else foreseen
         lw = belief.log_weights + np.where(predicts, 0.0, np.log(self.cfg.bump_free_likelihood))
-        return GaussianMixtureBelief(belief.means, belief.covs, lw, belief.beta, belief.ids, belief.misses)
+        means, covs = belief.means, belief.covs
+        k = np.flatnonzero(predicts)
+        if len(k):  # the modes that foresaw it learn where the wall is (m3p.belief.contact)
+            moved = self.motion.f(means[k], np.broadcast_to(np.asarray(u, dtype=float), (len(k), 2)), dt=dt)
+            means, covs = means.copy(), covs.copy()
+            means[k], covs[k] = condition_on_contact(means[k], covs[k], moved, world)
+        return GaussianMixtureBelief(means, covs, lw, belief.beta, belief.ids, belief.misses)
 
     def bump_foreseen(self, belief: GaussianMixtureBelief, u, world, dt: float | None = None) -> np.ndarray:
         """(M,) whether each mode predicts a bumper contact under control u (see :meth:`bump`)."""
@@ -360,12 +369,12 @@ class MultiHypothesisTracker:
         return _log_normalised(np.where(alive, log_w, -np.inf)), alive
 
     def _survivors(self, log_w, alive):
-        """Prune w <= delta_w (paper). While the uniform weight 1/M is itself below delta_w
-        (thousands of initial modes), prune relative to the heaviest mode instead."""
-        n = alive.sum(axis=1, keepdims=True)
-        thr = np.where(n * self.cfg.delta_w < 1.0, np.log(self.cfg.delta_w),
-                       np.log(self.cfg.delta_w) + log_w.max(axis=1, keepdims=True))
-        return log_w > thr
+        """Prune w <= delta_w times the heaviest mode's weight. Where one mode holds nearly all
+        the weight this is the paper's w <= delta_w; the paper's absolute rule, taken as soon
+        as fewer than 1 / delta_w modes were left, pruned at once every mode a little under
+        the mean of a wide belief (rooms 8 x 8 seed 6: 90 modes to 56 on one empty scan, the
+        truth's among them, at 0.34 of the heaviest)."""
+        return log_w > np.log(self.cfg.delta_w) + log_w.max(axis=1, keepdims=True)
 
     def _assign(self, pf, gated, d2, D):
         """Optimal one-to-one association per mode. Costs are block-diagonal by id, so where
