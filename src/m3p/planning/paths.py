@@ -253,12 +253,21 @@ def grid_graph(free, res: float):
 
 
 class GridPlanner:
-    """Shortest 8-connected paths over the free grid (scipy.sparse.csgraph.dijkstra), then
-    shortcut. One Dijkstra per start gives the path and its length to every goal at once."""
+    """Shortest 8-connected paths over the free grid, then shortcut. One search per start gives
+    the path and its length to every goal at once: the compiled A* towards given goals
+    (:mod:`m3p.planning.grid_search`), else scipy.sparse.csgraph.dijkstra."""
 
     def __init__(self, grid: FreeGrid):
         self.grid = grid
-        self.graph = grid_graph(grid.mask, grid.res)
+        self._graph = None
+
+    @property
+    def graph(self):
+        """The grid's CSR graph for scipy's Dijkstra, built on first use (M3P's compiled searches
+        read the mask itself; on a 1,000 m^2 floor the graph holds 18 M edges)."""
+        if self._graph is None:
+            self._graph = grid_graph(self.grid.mask, self.grid.res)
+        return self._graph
 
     def cell(self, xy):
         g = self.grid
