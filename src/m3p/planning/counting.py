@@ -24,6 +24,7 @@ import numpy as np
 
 from ..jit import available as jit_available, njit
 from .infogain import Evaluation, _score, weight_entropy
+from .policy import drive_alongside
 
 
 def scans_to_prune(tracker_cfg) -> int:
@@ -57,10 +58,7 @@ def estimate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
         a = np.flatnonzero(driving)
         if len(a) == 0:
             break
-        u, progress[a], done = controller.control(x_own[a], paths.take(a), progress[a])
-        x_own[a] = motion.f(x_own[a], u)
-        xa = motion.f(x[a], np.repeat(u[:, None, :], M, axis=1))
-        x[a] = xa
+        xa, done = drive_alongside(controller, motion, x_own, x, paths, progress, a)
         open_ = ended_at[a] == 0  # (A, M) truths still rolling
         hit = world.in_collision(xa.reshape(-1, 3)).reshape(len(a), M) & open_
         collided_at[a] = np.where(hit, t, collided_at[a])

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .policy import drive_alongside
+
 
 def unplanned_collisions(own_means, means, weights, paths, controller, motion, world, *, steps: int,
                          c_fail: float):
@@ -32,10 +34,7 @@ def unplanned_collisions(own_means, means, weights, paths, controller, motion, w
         a = np.flatnonzero(driving)
         if len(a) == 0:
             break
-        u, progress[a], done = controller.control(x_own[a], paths.take(a), progress[a])
-        x_own[a] = motion.f(x_own[a], u)
-        xa = motion.f(x[a], np.repeat(u[:, None, :], U, axis=1))
-        x[a] = xa
+        xa, done = drive_alongside(controller, motion, x_own, x, paths, progress, a)
         hit = world.in_collision(xa.reshape(-1, 3)).reshape(len(a), U) & (hit_at[a] == 0)
         hit_at[a] = np.where(hit, t, hit_at[a])
         driving[a[done]] = False
