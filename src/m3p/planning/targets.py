@@ -20,7 +20,6 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..geometry import se2_between, se2_compose
-from .graph import incidence_matrix
 
 
 @dataclass
@@ -95,15 +94,23 @@ EDGE_SHIFT = 0.03  # m, sideways test points for occlusion
 
 
 def _views(sensor, poses, id_values):
-    """Two (N, I) binary matrices from one visibility pass: the ids pose n surely sees (from
-    every test point, range and field of view shrunk by the edges) and possibly sees (from any
-    test point, widened by them)."""
+    """Two sets of (pose, id) pairs from one visibility pass, as sorted unique keys
+    pose * I + (the id's column in id_values): the ids pose n surely sees (from every test
+    point, range and field of view shrunk by the edges) and possibly sees (from any test point,
+    widened by them)."""
     n, l, z, clear = sensor.visible_soft(poses, EDGE_RANGE, EDGE_BEARING, np.full(len(poses), EDGE_SHIFT))
     sc = sensor.cfg
     sure = (clear >= 1.0) & (z[:, 0] <= sc.max_range - EDGE_RANGE) & (np.abs(z[:, 1]) <= sc.half_fov - EDGE_BEARING)
-    ids = sensor.lm_ids[l]
-    return (incidence_matrix(n[sure], ids[sure], len(poses), id_values),
-            incidence_matrix(n, ids, len(poses), id_values))
+    keys = n * len(id_values) + np.searchsorted(id_values, sensor.lm_ids[l])
+    return np.unique(keys[sure]), np.unique(keys)
+
+
+def _holds(sorted_keys, keys) -> np.ndarray:
+    """(K,) whether each of ``keys`` is in ``sorted_keys`` (sorted, unique)."""
+    if len(sorted_keys) == 0:
+        return np.zeros(len(keys), dtype=bool)
+    k = np.searchsorted(sorted_keys, keys)
+    return (k < len(sorted_keys)) & (sorted_keys[np.minimum(k, len(sorted_keys) - 1)] == keys)
 
 
 def expected_confusion(belief, i, poses, id_values, world, sensor):
@@ -117,11 +124,14 @@ def expected_confusion(belief, i, poses, id_values, world, sensor):
     rel = se2_between(belief.means[i], poses)  # (n, 3) motion in mode i's frame
     vj = se2_compose(belief.means[others][:, None, :], rel[None, :, :])  # (M-1, n, 3)
     flat = vj.reshape(-1, 3)
-    reps = len(others)
-    sure_i, may_i = (sp.vstack([A] * reps).tocsr() for A in _views(sensor, poses, id_values))
-    sure_j, may_j = _views(sensor, flat, id_values)
-    apart = (np.asarray((sure_i - sure_i.multiply(may_j)).sum(axis=1)).ravel()
-             + np.asarray((sure_j - sure_j.multiply(may_i)).sum(axis=1)).ravel()) > 0
+    reps, n, I = len(others), len(poses), len(id_values)
+    sure_i, may_i = _views(sensor, poses, id_values)  # sorted keys pose * I + id column
+    sure_j, may_j = _views(sensor, flat, id_values)  # over flat = rep * n + pose
+    apart = np.zeros(len(flat), dtype=bool)
+    q = sure_j // I  # an id j surely sees that i cannot possibly see from the same pose
+    apart[q[~_holds(may_i, (q % n) * I + sure_j % I)]] = True
+    q = (np.arange(reps)[:, None] * n + sure_i[None, :] // I).ravel()  # and the other way round
+    apart[q[~_holds(may_j, q * I + np.tile(sure_i % I, reps))]] = True
     same = ~apart & ~world.in_collision(flat)
     same = same.reshape(reps, len(poses))
     return belief.weights[others] @ same
