@@ -40,6 +40,7 @@ def estimate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     ``use_kernel``: each step's bookkeeping compiled (default where numba is installed) or in
     numpy; the two give the same Evaluation."""
     use_kernel = jit_available() if use_kernel is None else use_kernel
+    needed, tally = (_needed_kernel, _tally_kernel) if use_kernel else (_needed, _tally)
     M, C = len(belief), len(cand_modes)
     motion, dt = tracker.motion, tracker.motion.dt
     K = scans_to_prune(tracker.cfg)
@@ -62,8 +63,7 @@ def estimate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
         open_ = ended_at[a] == 0  # (A, M) truths still rolling
         hit = world.in_collision(xa.reshape(-1, 3)).reshape(len(a), M) & open_
         collided_at[a] = np.where(hit, t, collided_at[a])
-        tally = _tally_kernel if use_kernel else _tally
-        need = (_needed_kernel if use_kernel else _needed)(a, open_, removed_at).ravel()
+        need = needed(a, open_, removed_at).ravel()
         sig = np.zeros(len(a) * M, dtype=np.uint64)
         sig[need] = _signatures(sensor, xa.reshape(-1, 3)[need], keys)
         tally(a, sig.reshape(len(a), M), open_, hit, done, own, K, t, mismatch, removed_at, ended_at)

@@ -112,7 +112,8 @@ class M3PPlanner(SafePlanner):
         paths = PathSet.from_paths([c.path for c in cands], [c.target[2] for c in cands])
         kw = dict(horizon_steps=ctx.horizon_steps, c_fail=cfg.c_fail, time_weight=cfg.time_weight,
                   objective=cfg.objective, rate_offset=cfg.rate_offset)
-        args = (belief, np.array([c.mode for c in cands]), paths, ctx.controller, ctx.tracker, ctx.sensor, ctx.world)
+        modes = np.array([c.mode for c in cands])
+        args = (belief, modes, paths, ctx.controller, ctx.tracker, ctx.sensor, ctx.world)
         estimated = len(cands) * len(belief) ** 2 > cfg.exact_rollout_limit
         if estimated:
             ev = estimate_candidates(*args, **kw)
@@ -120,7 +121,7 @@ class M3PPlanner(SafePlanner):
             ev = evaluate_candidates(*args, wall_cap=cfg.rollout_wall_cap, **kw)
         score, coll = ev.score, ev.collision_prob
         if wide:
-            score, coll = self._with_unplanned(full, belief, cands, paths, score, coll)
+            score, coll = self._with_unplanned(full, belief, modes, paths, score, coll)
         best = int(np.argmax(score))  # every candidate is evaluated at every replan
         for k, c in enumerate(cands):
             c.score, c.gain = float(score[k]), float(ev.gain[k])
@@ -129,16 +130,16 @@ class M3PPlanner(SafePlanner):
         return Decision(policy=ctx.path_policy(c.mode_id, c.path, c.target[2]), candidates=cands, chosen=best,
                         truncated=ev.truncated, estimated=estimated, planned_ids=belief.ids.copy() if wide else None)
 
-    def _with_unplanned(self, full, planned, cands, paths, score, coll):
+    def _with_unplanned(self, full, planned, modes, paths, score, coll):
         """Scores and collision probabilities with the modes the plan was not made on priced
         in (:mod:`m3p.planning.safety`), over ``collision_check_steps``: the planned belief's
         scores less their collisions' penalty, in the planned belief's weights (the full
         weights over the planned mass), and the collision probability over the whole belief."""
         ctx, cfg = self.ctx, self.ctx.cfg
-        rest = ~np.isin(full.ids, planned.ids) & ~ctx.world.in_collision(full.means)
-        mass = float(np.exp(np.logaddexp.reduce(full.log_weights[np.isin(full.ids, planned.ids)])))
-        own = planned.means[[c.mode for c in cands]]
-        pen, hit = unplanned_collisions(own, full.means[rest], full.weights[rest], paths, ctx.controller,
+        on_plan = np.isin(full.ids, planned.ids)
+        rest = ~on_plan & ~ctx.world.in_collision(full.means)
+        mass = float(np.exp(np.logaddexp.reduce(full.log_weights[on_plan])))
+        pen, hit = unplanned_collisions(planned.means[modes], full.means[rest], full.weights[rest], paths, ctx.controller,
                                         ctx.motion, ctx.world, steps=cfg.collision_check_steps, c_fail=cfg.c_fail)
         return score - pen / mass, mass * coll + hit
 
