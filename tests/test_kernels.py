@@ -338,3 +338,22 @@ def test_the_compiled_counting_tally_gives_the_numpy_estimate():
     assert len(c) >= 12 and out[0].removed.sum() > 0 and (out[0].removed < len(b) - 1).any()
     for name in ("score", "gain", "collision_prob", "expected_time", "removed", "final_entropy"):
         np.testing.assert_array_equal(getattr(out[0], name), getattr(out[1], name), err_msg=name)
+
+
+def test_the_visibility_split_over_threads_gives_one_calls_pairs_to_the_bit(building, monkeypatch):
+    import m3p.jit as jit
+
+    for world in _worlds(building):
+        sensor = LandmarkSensor(world)
+        rng = np.random.default_rng(8)
+        poses = world.sample_free(5000, rng=rng)
+        shift = rng.uniform(0.0, 0.12, len(poses))  # some beyond the visible set's shift: every landmark
+        bm = rng.uniform(0.0, 0.3, len(poses))
+        monkeypatch.setattr(jit, "THREAD_BLOCK", 10**9)
+        one = sensor.visible_soft(poses, 0.1, bm, shift)
+        monkeypatch.setattr(jit, "THREAD_BLOCK", 700)
+        monkeypatch.setattr(jit, "threads", lambda: 3)
+        split = sensor.visible_soft(poses, 0.1, bm, shift)
+        assert len(one[0]) > 1000
+        for a, b in zip(one, split):
+            np.testing.assert_array_equal(a, b)

@@ -7,6 +7,9 @@ Python function, which nothing calls in a hot loop. Compiled code is cached besi
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 try:
     import numba as _numba
 except ImportError:  # pragma: no cover - exercised only where numba is missing
@@ -24,3 +27,43 @@ def njit(fn=None, **kw):
     if _numba is None:
         return fn
     return _numba.njit(cache=True, **kw)(fn)
+
+
+THREAD_BLOCK = 2048  # items: a batch smaller than two of these runs in the calling thread
+_pool = None
+
+
+def threads() -> int:
+    """The cores this process may run on (at most 8)."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        n = os.cpu_count() or 1
+    return max(1, min(8, n))
+
+
+def blocks_in_threads(block, n: int) -> list:
+    """[block(a, b) for contiguous blocks a:b covering range(n)], the blocks run on a thread
+    pool where n is large and there is more than one core (``block`` calls a kernel compiled
+    with nogil=True); in order, so that a caller joining them gets what one call would give."""
+    k = min(threads(), n // THREAD_BLOCK)
+    if k < 2:
+        return [block(0, n)]
+    edges = [n * i // k for i in range(k + 1)]
+    return list(_thread_pool().map(block, edges[:-1], edges[1:]))
+
+
+def map_in_threads(fn, items) -> list:
+    """[fn(x) for x in items], on a thread pool where there are several items and cores (fn
+    spends its time in kernels compiled with nogil=True); in order."""
+    items = list(items)
+    if len(items) < 2 or threads() < 2:
+        return [fn(x) for x in items]
+    return list(_thread_pool().map(fn, items))
+
+
+def _thread_pool():
+    global _pool
+    if _pool is None:
+        _pool = ThreadPoolExecutor(max_workers=threads(), thread_name_prefix="m3p-kernel")
+    return _pool

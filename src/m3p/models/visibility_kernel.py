@@ -8,7 +8,9 @@ visible set), field of view, facing, then occlusion through the polar map with t
 segment test near wall ends, from the pose and, for the soft edge, from the pose moved sideways.
 
 Compiled by numba (:mod:`m3p.jit`); where numba cannot be imported the sensor keeps its
-numpy path; ``tests/test_kernels.py`` holds the two equal, pair for pair.
+numpy path; ``tests/test_kernels.py`` holds the two equal, pair for pair. The kernel releases
+the GIL, so a large batch is split into contiguous blocks of poses run on the machine's cores
+(:func:`m3p.jit.blocks_in_threads`) and joined in order: the same pairs, to the bit.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import math
 import numpy as np
 
 from ..geometry import TWO_PI, wrap_angle, wrap_scalar
-from ..jit import njit
+from ..jit import blocks_in_threads, njit
 
 UNSURE = np.float32(1e-6)  # the polar map's band (float32, as the numpy path computes it)
 
@@ -102,7 +104,7 @@ def _pose_pairs(i, p, rmax2, fov, shift, soft, lm_row, lm_xy, facing, normal, co
     return n_out
 
 
-@njit
+@njit(nogil=True)
 def _visible_pairs(p, rmax, fov, shift, soft, use_pvs, cell, pvs, n_lm, lm_xy, facing, normal, cos_inc,
                    tmin, tmax, n_bins, segs, occ_idx, end_eps, tol):
     """Every visible (pose, landmark) pair, ordered by pose then landmark: (n, l, r, dx, dy,
@@ -161,11 +163,17 @@ def visible_pairs(poses, rmax: float, fov, shift, use_pvs, cell, pvs, lm_xy, fac
     shift = np.zeros(len(poses)) if shift is None else np.ascontiguousarray(shift, dtype=float)
     f32 = np.zeros((0, 1), dtype=np.float32)
     poses = np.ascontiguousarray(poses, dtype=float)
-    n, l, r, dx, dy, c = _visible_pairs(
-        poses, float(rmax), np.ascontiguousarray(fov, dtype=float), shift, soft,
-        use_pvs, cell, pvs, len(lm_xy), lm_xy, facing, normal, float(cos_inc),
-        f32 if tmin is None else tmin, f32 if tmax is None else tmax, int(n_bins), segs, occ_idx,
-        float(end_eps), float(tol))
+    fov = np.ascontiguousarray(fov, dtype=float)
+    tmin, tmax = (f32 if tmin is None else tmin), (f32 if tmax is None else tmax)
+
+    def block(a, b):
+        out = _visible_pairs(poses[a:b], float(rmax), fov[a:b], shift[a:b], soft, use_pvs[a:b], cell[a:b], pvs,
+                             len(lm_xy), lm_xy, facing, normal, float(cos_inc), tmin, tmax, int(n_bins), segs,
+                             occ_idx, float(end_eps), float(tol))
+        return (out[0] + a,) + out[1:]
+
+    parts = blocks_in_threads(block, len(poses))
+    n, l, r, dx, dy, c = (np.concatenate([q[k] for q in parts]) for k in range(6)) if len(parts) > 1 else parts[0]
     if not bearings:
         return n, l, None, c
     # the bearings again with numpy's arctan2, whose last bit can differ from the compiled one:
