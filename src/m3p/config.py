@@ -308,6 +308,14 @@ class PlannerConfig(_Validated):
     rollout_wall_cap: float = 30.0  # s, safety cap only on a replan's rollouts (logged when hit)
     rrt_range: float = 0.3  # m, RRT* extension length
     clearance_margin: float = 0.015  # m, planned paths keep radius + this from walls
+    # M3P's grid paths keep a berth where they can: radius + clearance_margin + path_berth +
+    # berth_sigmas x the mode's position std (rounded up to 1 cm, at most 0.1 m), a metre inside
+    # it costing the search berth_cost metres (m3p.planning.berth). Maze seeds 0:40, median time
+    # to localize: no berth 13.85 s; berth_cost 1.25 14.15, 1.5 14.30, 4 14.70; path_berth 0.03
+    # 16.25 (with 4). path_berth = berth_sigmas = 0: the margin alone
+    path_berth: float = 0.0  # m
+    berth_sigmas: float = 2.0
+    berth_cost: float = 1.25
     lookahead: float = 0.15  # m, pure-pursuit look-ahead of the feedback controller
     heading_gain: float = 1.5  # 1/s, turn rate per rad of heading error
     collision_check_steps: int = 10  # replan when a mode is expected to collide within this
@@ -340,6 +348,9 @@ class PlannerConfig(_Validated):
         "rollout_wall_cap": dict(lo=0, lo_open=True),
         "rrt_range": dict(lo=0, lo_open=True),
         "clearance_margin": dict(lo=0),
+        "path_berth": dict(lo=0, hi=0.1),
+        "berth_sigmas": dict(lo=0),
+        "berth_cost": dict(lo=1),
         "lookahead": dict(lo=0, lo_open=True),
         "heading_gain": dict(lo=0, lo_open=True),
         "collision_check_steps": dict(lo=1, integer=True),

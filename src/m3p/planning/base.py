@@ -36,6 +36,16 @@ class PlanningContext:
         self.controller = Controller(world.motion, self.cfg.lookahead, self.cfg.heading_gain)
         self.horizon_steps = int(round(self.cfg.horizon / motion.dt))
         self._graph = None
+        self._berths = {}
+
+    def paths_with_berth(self, berth: float) -> GridPlanner:
+        """Grid paths that keep ``berth`` m more than the clearance margin from every wall
+        (:mod:`m3p.planning.berth`), one planner per berth, built on first use."""
+        key = round(float(berth), 6)
+        if key not in self._berths:
+            berth = FreeGrid(self.world, self.cfg.grid_resolution, self.cfg.clearance_margin + key)
+            self._berths[key] = GridPlanner(self.grid, berth=berth, zone_cost=self.cfg.berth_cost)
+        return self._berths[key]
 
     @property
     def graph(self):

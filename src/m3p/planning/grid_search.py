@@ -69,16 +69,20 @@ def _to_goals(ix, iy, gx, gy, res):
     return h * (1.0 - 1e-9)
 
 
-@njit
-def goal_search(mask, res, src, goals):
+@njit(nogil=True)
+def goal_search(mask, res, src, goals, zone, zone_cost):
     """(dist (N,), pred (N,)) from cell ``src`` over the free cells of ``mask`` (nx, ny), cell
     index ix * ny + iy, the 8 neighbours at res and res * sqrt(2): A* towards the nearest of
     ``goals`` (the octile distance, consistent on this grid), stopping when every reachable
     goal is settled. Settled cells get their shortest distance and a predecessor on a shortest
-    path; the others read inf and NO_PREDECESSOR."""
+    path; the others read inf and NO_PREDECESSOR. Where ``zone`` (nx, ny) is given (an empty
+    array: none), a step into a zone cell costs ``zone_cost`` (>= 1) times its length, and
+    distances are these costs (the heuristic stays admissible)."""
     nx, ny = mask.shape
     N = nx * ny
     flat = mask.ravel()
+    zflat = zone.ravel()
+    has_zone = zflat.shape[0] == N
     dist = np.full(N, np.inf)
     pred = np.full(N, NO_PREDECESSOR, dtype=np.int32)
     done = np.zeros(N, dtype=np.bool_)
@@ -117,7 +121,7 @@ def goal_search(mask, res, src, goals):
             e = jx * ny + jy
             if done[e] or not flat[e]:
                 continue
-            nd = d + step[k]
+            nd = d + (step[k] * zone_cost if has_zone and zflat[e] else step[k])
             if nd < dist[e]:
                 if n == cap or n_t == cap:
                     cap *= 2

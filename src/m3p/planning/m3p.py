@@ -15,7 +15,9 @@ import numpy as np
 
 from ..errors import ConfigError, PlanningError
 from ..geometry import angle_diff
+from ..jit import map_in_threads
 from .base import Candidate, Decision, PlanningContext, replan_reason
+from .berth import berth_planner, grid_paths
 from .counting import estimate_candidates
 from .infogain import evaluate_candidates
 from .paths import path_length, rrt_star
@@ -88,19 +90,9 @@ class M3PPlanner(SafePlanner):
         targets = select_targets(belief, ctx.graph, ctx.world, ctx.sensor, cfg.neighbourhood_radius,
                                  per_mode=cfg.max_targets_per_mode)
         cands = []
-        for i, tl in enumerate(targets):
-            search = None
-            for tg in tl:
-                try:
-                    if self.path_planner == "grid":
-                        search = search or ctx.paths.from_start(belief.means[i], [t.pose for t in tl])
-                        path = ctx.paths.path(search, tg.pose)
-                    else:
-                        seed = int(rng.integers(1, 2**31 - 1))
-                        path = rrt_star(ctx.grid, ctx.world.bounds, belief.means[i], tg.pose, seed=seed,
-                                        iterations=cfg.rrt_iterations, wall_cap=cfg.rrt_wall_cap,
-                                        extend=cfg.rrt_range)
-                except PlanningError:
+        for i, (tl, mode_paths) in enumerate(zip(targets, self._paths(belief, targets, rng))):
+            for tg, path in zip(tl, mode_paths):
+                if path is None:
                     continue
                 if path_length(path) < 0.1 and abs(angle_diff(tg.pose[2], belief.means[i, 2])) < 0.3:
                     continue  # already there: choosing it again would replan forever on the spot
@@ -129,6 +121,28 @@ class M3PPlanner(SafePlanner):
         c = cands[best]
         return Decision(policy=ctx.path_policy(c.mode_id, c.path, c.target[2]), candidates=cands, chosen=best,
                         truncated=ev.truncated, estimated=estimated, planned_ids=belief.ids.copy() if wide else None)
+
+    def _paths(self, belief, targets, rng):
+        """Each mode's path to each of its targets (None where none is found): grid paths
+        with a berth (:mod:`m3p.planning.berth`), the modes' searches on the machine's cores,
+        or RRT* on the clearance-margin grid, one after another (their seeds in order)."""
+        ctx, cfg = self.ctx, self.ctx.cfg
+        poses = [[t.pose for t in tl] for tl in targets]
+        if self.path_planner == "grid":
+            planners = [berth_planner(ctx, belief.covs[i]) for i in range(len(targets))]  # built here, once
+            return map_in_threads(lambda i: grid_paths(planners[i], belief.means[i], poses[i]), range(len(targets)))
+        out = []
+        for i, mode_poses in enumerate(poses):
+            out.append([])
+            for pose in mode_poses:
+                seed = int(rng.integers(1, 2**31 - 1))
+                try:
+                    out[-1].append(rrt_star(ctx.grid, ctx.world.bounds, belief.means[i], pose, seed=seed,
+                                            iterations=cfg.rrt_iterations, wall_cap=cfg.rrt_wall_cap,
+                                            extend=cfg.rrt_range))
+                except PlanningError:
+                    out[-1].append(None)
+        return out
 
     def _with_unplanned(self, full, planned, modes, paths, score, coll):
         """Scores and collision probabilities with the modes the plan was not made on priced

@@ -41,14 +41,26 @@ class FreeGrid:
         self.origin = origin
         self.res = res
         self.nx, self.ny = mask.shape
-        self._flat = mask.ravel().tolist()  # pure-Python lookups in OMPL's callback
+        self._flat = None  # pure-Python lookups for OMPL's callback, built on first use
 
     def is_free(self, x: float, y: float) -> bool:
         ix = int((x - self.origin[0]) / self.res)
         iy = int((y - self.origin[1]) / self.res)
         if ix < 0 or iy < 0 or ix >= self.nx or iy >= self.ny:
             return False
-        return self._flat[ix * self.ny + iy]
+        return bool(self.mask[ix, iy])
+
+    def validity_checker(self):
+        """is_free as a closure over a Python list (OMPL calls it per state: no numpy there)."""
+        if self._flat is None:
+            self._flat = self.mask.ravel().tolist()
+        flat, ox, oy, res, nx, ny = self._flat, self.origin[0], self.origin[1], self.res, self.nx, self.ny
+
+        def free(x, y):
+            ix, iy = int((x - ox) / res), int((y - oy) / res)
+            return 0 <= ix < nx and 0 <= iy < ny and flat[ix * ny + iy]
+
+        return free
 
     def free_many(self, xy) -> np.ndarray:
         xy = np.atleast_2d(xy)
@@ -113,7 +125,7 @@ def rrt_star(grid: FreeGrid, bounds, start, goal, *, seed: int, iterations: int,
     bd.setHigh(1, float(bounds[3]))
     space.setBounds(bd)
     si = ob.SpaceInformation(space)
-    is_free = grid.is_free
+    is_free = grid.validity_checker()
     si.setStateValidityChecker(lambda st: is_free(st[0], st[1]))
     extent = float(np.hypot(bounds[2] - bounds[0], bounds[3] - bounds[1]))
     si.setStateValidityCheckingResolution(min(0.5, 0.5 * grid.res / extent))
@@ -252,13 +264,26 @@ def grid_graph(free, res: float):
     return sp.csr_matrix((data, cols[ok], indptr), shape=(N, N))
 
 
+NO_ZONE = np.zeros((0, 0), dtype=bool)
+
+
 class GridPlanner:
     """Shortest 8-connected paths over the free grid, then shortcut. One search per start gives
     the path and its length to every goal at once: the compiled A* towards given goals
-    (:mod:`m3p.planning.grid_search`), else scipy.sparse.csgraph.dijkstra."""
+    (:mod:`m3p.planning.grid_search`), else scipy.sparse.csgraph.dijkstra.
 
-    def __init__(self, grid: FreeGrid):
+    With ``berth`` (a FreeGrid of a wider margin, :mod:`m3p.planning.berth`) the compiled search
+    charges ``zone_cost`` per metre in the zone between the two grids, so a path keeps the berth
+    wherever a detour of up to that many times is available and enters the zone only where it
+    must (a narrow door, a target by a wall); each run of the path inside the berth is then
+    shortcut on the berth grid, each run in the zone on the margin grid. Distances are then
+    costs, not lengths. Without numba a berth is ignored (scipy's search, the margin alone)."""
+
+    def __init__(self, grid: FreeGrid, berth: FreeGrid | None = None, zone_cost: float = 1.25):
         self.grid = grid
+        self.berth = berth
+        self.zone_cost = float(zone_cost)
+        self.zone = NO_ZONE if berth is None else grid.mask & ~berth.mask
         self._graph = None
 
     @property
@@ -307,7 +332,8 @@ class GridPlanner:
             g = np.asarray(goals, dtype=float)[:, :2]
             g = g[self.grid.free_many(g)]
             if jit_available():
-                dist, pred = goal_search(self.grid.mask, float(self.grid.res), src, self.cells(g))
+                dist, pred = goal_search(self.grid.mask, float(self.grid.res), src, self.cells(g), self.zone,
+                                         self.zone_cost)
                 return dist, pred, s, prefix
             first = 2.0 * float(np.hypot(g[:, 0] - s[0], g[:, 1] - s[1]).max(initial=0.0)) + 1.0
             limits = [first, 4.0 * first, np.inf]
@@ -332,4 +358,18 @@ class GridPlanner:
         xy = np.column_stack([gr.origin[0] + (cells // gr.ny + 0.5) * gr.res,
                               gr.origin[1] + (cells % gr.ny + 0.5) * gr.res])
         pts = np.vstack([s, xy[1:-1], g]) if len(xy) > 2 else np.vstack([s, g])
-        return np.array(prefix + list(_shortcut(gr, pts)))
+        if self.berth is None or not jit_available():
+            return np.array(prefix + list(_shortcut(gr, pts)))
+        return np.array(prefix + list(self._shortcut_runs(pts)))
+
+    def _shortcut_runs(self, pts):
+        """Shortcut each run of vertices inside the berth on the berth grid, each run in the
+        zone on the margin grid; a run starts at the last vertex of the run before it."""
+        in_zone = self.zone.ravel()[self.cells(pts)]
+        cut = np.flatnonzero(in_zone[1:] != in_zone[:-1]) + 1  # first vertex of each later run
+        starts = np.concatenate([[0], cut - 1])
+        ends = np.concatenate([cut, [len(pts)]])
+        out = [pts[:1]]
+        for a, b, z in zip(starts, ends, in_zone[np.concatenate([[0], cut])]):
+            out.append(_shortcut(self.grid if z else self.berth, pts[a:b])[1:])
+        return np.vstack(out)
