@@ -357,3 +357,18 @@ def test_the_visibility_split_over_threads_gives_one_calls_pairs_to_the_bit(buil
         assert len(one[0]) > 1000
         for a, b in zip(one, split):
             np.testing.assert_array_equal(a, b)
+
+
+def test_the_kernels_threads_follow_set_threads_then_m3p_threads_then_the_cores(monkeypatch):
+    import m3p.jit as jit
+
+    monkeypatch.setattr(jit, "_threads", None)
+    monkeypatch.setenv("M3P_THREADS", "3")
+    assert jit.threads() == 3
+    monkeypatch.delenv("M3P_THREADS")
+    assert jit.threads() == max(1, min(8, jit.cores()))
+    jit.set_threads(1)  # a bench worker's share on a 2-core machine with 2 workers
+    assert jit.threads() == 1
+    blocks = []
+    jit.blocks_in_threads(lambda a, b: blocks.append((a, b)), 100_000)
+    assert blocks == [(0, 100_000)]  # one block, in the calling thread

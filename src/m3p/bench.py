@@ -222,7 +222,11 @@ def _run_local(tasks, workers, max_time, settings, record):
     # spawn: fresh interpreters, no state forked from the parent (OMPL, caches, RNGs)
     from concurrent.futures.process import BrokenProcessPool
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+    from .jit import cores, set_threads
+
+    share = max(1, cores() // workers)  # the kernels' threads per worker: no more than the cores
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=set_threads,
+                             initargs=(share,)) as ex:
         futs = {ex.submit(run_one, w, p, s, max_time, settings, d): (w, p, s) for w, p, s, d in tasks}
         for f in as_completed(futs):
             try:

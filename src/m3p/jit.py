@@ -31,15 +31,31 @@ def njit(fn=None, **kw):
 
 THREAD_BLOCK = 2048  # items: a batch smaller than two of these runs in the calling thread
 _pool = None
+_threads = None  # set_threads' choice
+
+
+def cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
 
 
 def threads() -> int:
-    """The cores this process may run on (at most 8)."""
-    try:
-        n = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        n = os.cpu_count() or 1
-    return max(1, min(8, n))
+    """Threads for the kernels' blocks: set_threads' choice, else the environment's
+    M3P_THREADS, else the cores this process may run on (at most 8)."""
+    if _threads is not None:
+        return _threads
+    env = os.environ.get("M3P_THREADS", "")
+    return max(1, int(env)) if env.isdigit() else max(1, min(8, cores()))
+
+
+def set_threads(n: int) -> None:
+    """Use at most n threads (``m3p bench`` gives each of its worker processes its share of
+    the cores, so that workers x threads does not exceed them)."""
+    global _threads
+    _threads = max(1, int(n))
 
 
 def blocks_in_threads(block, n: int) -> list:
