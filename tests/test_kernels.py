@@ -366,6 +366,8 @@ def test_the_kernels_threads_follow_set_threads_then_m3p_threads_then_the_cores(
     monkeypatch.setenv("M3P_THREADS", "3")
     assert jit.threads() == 3
     monkeypatch.delenv("M3P_THREADS")
+    assert jit.threads() == 3  # read once
+    jit._threads = None
     assert jit.threads() == max(1, min(8, jit.cores()))
     jit.set_threads(1)  # a bench worker's share on a 2-core machine with 2 workers
     assert jit.threads() == 1

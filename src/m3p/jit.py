@@ -31,7 +31,7 @@ def njit(fn=None, **kw):
 
 THREAD_BLOCK = 2048  # items: a batch smaller than two of these runs in the calling thread
 _pool = None
-_threads = None  # set_threads' choice
+_threads = None  # set_threads' choice, or what threads() read first
 
 
 def cores() -> int:
@@ -44,11 +44,12 @@ def cores() -> int:
 
 def threads() -> int:
     """Threads for the kernels' blocks: set_threads' choice, else the environment's
-    M3P_THREADS, else the cores this process may run on (at most 8)."""
-    if _threads is not None:
-        return _threads
-    env = os.environ.get("M3P_THREADS", "")
-    return max(1, int(env)) if env.isdigit() else max(1, min(8, cores()))
+    M3P_THREADS, else the cores this process may run on (at most 8), read at the first call."""
+    global _threads
+    if _threads is None:
+        env = os.environ.get("M3P_THREADS", "")
+        _threads = max(1, int(env)) if env.isdigit() else max(1, min(8, cores()))
+    return _threads
 
 
 def set_threads(n: int) -> None:
