@@ -13,7 +13,8 @@ wherever that is nearly free: the search charges a metre within the berth's zone
 inflation layer does, so the path enters the zone where it must (a narrow door, a target by a
 wall) or where keeping out costs more than that. One grid per berth is built per context, on
 first use (a bool per cell). The third contact is not this: 8 m of a blind corridor at full
-speed, the mode's std growing from 1 to 6 cm on the way (the berth is the std at the start).
+speed, the mode's std across it growing from 2.4 to 6 cm on the way (the berth is the std at
+the start).
 """
 
 from __future__ import annotations
