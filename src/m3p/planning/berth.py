@@ -4,7 +4,7 @@ A path on the free grid keeps ``robot_radius + clearance_margin`` (1.5 cm) from 
 shortest paths hug walls and wrap door jambs; a robot that follows a mode's estimate is off by
 that estimate's error, 2-3 cm a few metres after it last saw a landmark, and pure pursuit cuts
 corners. Two of the three first contacts of the building and 8 x 8 rooms benchmarks were the
-robot, 2.3-2.4 std from its mode's mean, grazing a wall at a path's corner with 2.4-3 cm of
+robot, 2.2-2.4 std from its mode's mean, grazing a wall at a path's corner with 2.4-3 cm of
 clearance (one after hugging a 0.7 m corridor's wall for 3 m). Here each candidate's path keeps
 a berth, ``path_berth`` plus ``berth_sigmas`` times its mode's position std (the larger
 eigenvalue's root), rounded up to BERTH_STEP and at most MAX_BERTH, beyond the clearance margin
