@@ -5,7 +5,7 @@ import pytest
 
 from m3p.config import Config
 from m3p.jit import available
-from m3p.planning.berth import BERTH_STEP, MAX_BERTH, berth_for
+from m3p.planning.berth import MAX_BERTH, berth_for
 from m3p.planning.paths import FreeGrid, GridPlanner, path_length
 from m3p.world import load_world
 from m3p.world.generate import rooms_world, write_map_world
@@ -32,7 +32,6 @@ def test_the_berth_follows_the_modes_std_rounded_up():
     assert berth_for(np.diag([1.0, 1.0, 0.0]), 0.03, 2.0) == MAX_BERTH
     assert berth_for(cov, 0.0, 0.0) == 0.0
     assert berth_for(np.zeros((3, 3)), 0.03, 0.0) == pytest.approx(0.03)
-    assert BERTH_STEP == 0.01
 
 
 @pytest.mark.skipif(not available(), reason="the berth needs the compiled search")

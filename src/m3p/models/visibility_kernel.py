@@ -170,7 +170,7 @@ def visible_pairs(poses, rmax: float, fov, shift, use_pvs, cell, pvs, lm_xy, fac
         out = _visible_pairs(poses[a:b], float(rmax), fov[a:b], shift[a:b], soft, use_pvs[a:b], cell[a:b], pvs,
                              len(lm_xy), lm_xy, facing, normal, float(cos_inc), tmin, tmax, int(n_bins), segs,
                              occ_idx, float(end_eps), float(tol))
-        return (out[0] + a,) + out[1:]
+        return (out[0] + a,) + out[1:] if a else out  # pose indices of the whole batch
 
     parts = blocks_in_threads(block, len(poses))
     n, l, r, dx, dy, c = (np.concatenate([q[k] for q in parts]) for k in range(6)) if len(parts) > 1 else parts[0]

@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from ..config import PlannerConfig
 from ..errors import PlanningError
 from ..jit import available as jit_available, njit
 from .grid_search import goal_search
@@ -279,7 +280,8 @@ class GridPlanner:
     shortcut on the berth grid, each run in the zone on the margin grid. Distances are then
     costs, not lengths. Without numba a berth is ignored (scipy's search, the margin alone)."""
 
-    def __init__(self, grid: FreeGrid, berth: FreeGrid | None = None, zone_cost: float = 1.25):
+    def __init__(self, grid: FreeGrid, berth: FreeGrid | None = None,
+                 zone_cost: float = PlannerConfig.berth_cost):
         self.grid = grid
         self.berth = berth
         self.zone_cost = float(zone_cost)
