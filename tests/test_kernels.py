@@ -374,3 +374,93 @@ def test_the_kernels_threads_follow_set_threads_then_m3p_threads_then_the_cores(
     blocks = []
     jit.blocks_in_threads(lambda a, b: blocks.append((a, b)), 100_000)
     assert blocks == [(0, 100_000)]  # one block, in the calling thread
+
+
+def _mixtures(world, rng, B=6, M=40):
+    """B mixtures of M modes scattered about B true poses (some near the truth, some near the
+    edges of what it sees) and the true sensor's scans."""
+    truth = world.sample_free(B, rng=rng)
+    means = truth[:, None, :] + rng.normal(0, [0.15, 0.15, 0.2], (B, M, 3))
+    A = rng.normal(0, 0.04, (B, M, 3, 3))
+    covs = A @ np.swapaxes(A, -1, -2) + np.diag([1e-4, 1e-4, 1e-3])
+    return truth, means, covs
+
+
+def test_the_compiled_pose_margins_and_conditioning_equal_the_numpy_ones(building):
+    from m3p.belief import visibility as vis
+    from m3p.belief.tracker import MultiHypothesisTracker
+    from m3p.config import TrackerConfig
+    from m3p.models import UnicycleModel
+
+    for world in _worlds(building):
+        rng = np.random.default_rng(5)
+        tr = MultiHypothesisTracker(UnicycleModel(world.motion), LandmarkSensor(world), TrackerConfig())
+        _, means, covs = _mixtures(world, rng, B=20)
+        fm, fP = means.reshape(-1, 3), covs.reshape(-1, 3, 3)
+        shift = np.clip(2 * np.sqrt(np.maximum(fP[:, 0, 0], fP[:, 1, 1])), 0.02, 0.1)
+        pi, pl, zhat, clear = tr.sensor.visible_soft(fm, 0.2, 0.2, shift)
+        missed = rng.random(len(pi)) < 0.7
+        out = {}
+        for kernel in (False, True):
+            tr.use_kernel = kernel
+            H, Rm, Sx = tr._pair_gaussians(fm, fP, pi, pl, zhat)
+            mg = vis.pose_margins(tr.sensor, fm, fP, pi, pl, zhat, H, Sx, clear, shift[pi], 0.9, 0.05, 0.03,
+                                  kernel=kernel)
+            log_miss = np.log1p(-np.minimum(mg.pd, 1 - 1e-12))
+            out[kernel] = (H, Rm, Sx, mg, vis.condition_on_misses(fm, fP, pi, missed, mg, log_miss, kernel=kernel))
+        a, b = out[True], out[False]
+        for x, y in zip(a[:3], b[:3]):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-15)
+        for f in ("kappa", "m", "other", "pd", "occ_normal", "side"):
+            np.testing.assert_allclose(getattr(a[3], f), getattr(b[3], f), rtol=1e-9, atol=1e-14)
+        for x, y in zip(a[4], b[4]):
+            np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12)
+        assert (np.abs(b[3].occ_normal).sum(axis=1) > 0).sum() > 20  # pairs on an occlusion edge
+        moved = np.abs(b[4][0] - fm).max(axis=1) > 1e-6
+        assert moved.sum() > 50  # the misses moved modes
+
+
+def test_the_compiled_tracker_step_equals_the_numpy_one_to_round_off(building):
+    # the margins, the conditioning, the Gaussians, the gate and the measurement update compiled,
+    # against numpy: the same pairs, matches, survivors and counts; states to round-off
+    from m3p.belief.tracker import MultiHypothesisTracker
+    from m3p.config import TrackerConfig
+    from m3p.models import UnicycleModel
+
+    for world in _worlds(building):
+        rng = np.random.default_rng(7)
+        tr = MultiHypothesisTracker(UnicycleModel(world.motion), LandmarkSensor(world), TrackerConfig())
+        truth, means, covs = _mixtures(world, rng)
+        B, M = means.shape[:2]
+        scans = [tr.sensor.sample(t, rng=rng, false_positive_rate=0.5) for t in truth]
+        D = max(len(s.ids) for s in scans)
+        ids = np.full((B, D), -1)
+        z = np.zeros((B, D, 2))
+        for b, s in enumerate(scans):
+            ids[b, :len(s.ids)], z[b, :len(s.ids)] = s.ids, s.z
+        log_w = np.full((B, M), -np.log(M))
+        u = rng.uniform([0.0, -0.5], [0.4, 0.5], (B, 2))
+        out = []
+        for kernel in (False, True):
+            tr.use_kernel = kernel
+            out.append(tr.step_batch(means, covs, log_w, np.zeros((B, M)), np.ones((B, M), dtype=bool), u, ids, z))
+        a, b = out[1], out[0]
+        np.testing.assert_array_equal(a[4], b[4])  # the same survivors
+        alive = b[4]
+        np.testing.assert_allclose(a[0], b[0], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(a[1], b[1], rtol=1e-8, atol=1e-14)
+        np.testing.assert_allclose(a[2][alive], b[2][alive], rtol=1e-9, atol=1e-9)
+        for key in ("n_pred", "n_match"):
+            np.testing.assert_array_equal(a[5][key], b[5][key])
+        np.testing.assert_allclose(a[5]["unexplained"], b[5]["unexplained"], rtol=1e-9, atol=1e-12)
+        assert b[5]["n_match"].sum() > 20 and (b[5]["n_pred"] > b[5]["n_match"]).sum() > 20  # hits and misses
+
+
+@pytest.mark.parametrize("x", [np.linspace(-45, 45, 9001), np.array([-1e3, -38.6, -20.0, -19.99, 6.0, 8.3, 38.6, 1e6])])
+def test_the_compiled_normal_tails_are_scipys_to_round_off(x):
+    from scipy.special import log_ndtr, ndtr
+
+    from m3p.belief.margins_kernel import _log_ndtr, _ndtr
+
+    np.testing.assert_allclose([_ndtr(v) for v in x], ndtr(x), rtol=1e-12, atol=1e-300)
+    np.testing.assert_allclose([_log_ndtr(v) for v in x], log_ndtr(x), rtol=1e-12, atol=1e-300)

@@ -59,14 +59,17 @@ def set_threads(n: int) -> None:
     _threads = max(1, int(n))
 
 
-def blocks_in_threads(block, n: int) -> list:
+def blocks_in_threads(block, n: int, cut=None) -> list:
     """[block(a, b) for contiguous blocks a:b covering range(n)], the blocks run on a thread
     pool where n is large and there is more than one core (``block`` calls a kernel compiled
-    with nogil=True); in order, so that a caller joining them gets what one call would give."""
+    with nogil=True); in order, so that a caller joining them gets what one call would give.
+    ``cut(i)``: where a block may start at or before i (items that must share a block)."""
     k = min(threads(), n // THREAD_BLOCK)
     if k < 2:
         return [block(0, n)]
     edges = [n * i // k for i in range(k + 1)]
+    if cut is not None:
+        edges = sorted({0, n} | {cut(e) for e in edges[1:-1]})
     return list(_thread_pool().map(block, edges[:-1], edges[1:]))
 
 

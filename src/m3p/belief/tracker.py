@@ -20,6 +20,7 @@ from ..geometry import wrap_angle
 from ..jit import available as jit_available
 from ..models.sensor import Detections, innovation
 from .contact import condition_on_contact
+from . import pairs_kernel
 from .ekf_kernel import iekf_update
 from .misses import MissLedger, id_to_position_map
 from .visibility import condition_on_misses, pose_margins
@@ -79,7 +80,7 @@ class MultiHypothesisTracker:
                 np.ones((1, M), dtype=bool), np.asarray(u, dtype=float)[None], det.ids[None, :], det.z[None],
                 temper=temper, dt=dt, misses=misses)
         keep = alive[0]
-        info = StepInfo(pruned=[int(i) for i in belief.ids[~keep]], n_matched=aux["n_match"][0],
+        info = StepInfo(pruned=belief.ids[~keep].tolist(), n_matched=aux["n_match"][0],
                         n_predicted=aux["n_pred"][0], inconsistent=bool(aux["inconsistent"][0]),
                         max_loglik=float(aux["max_loglik"][0]), unexplained=aux["unexplained"][0])
         if keep.all():  # (a dense prior's first scans: no copies of millions of modes)
@@ -224,14 +225,12 @@ class MultiHypothesisTracker:
         n_det = (det_ids >= 0).sum(axis=1)  # (B,)
 
         # ---- candidate pairs: same id only; Mahalanobis with S = H P H^T + R; chi-square gate
-        H = self.sensor.dh_dx(fm[pf], self.sensor.lm_xy[pl])  # (P, 2, 3)
-        Rm = self.sensor.R(zhat[:, 0])  # (P, 2, 2)
-        Sx = _sandwich_2x3(H, fP[pf])
+        H, Rm, Sx = self._pair_gaussians(fm, fP, pf, pl, zhat)
         S = Sx + Rm
         mg = None
         if cfg.visibility_model == "pose":  # m3p.belief.visibility: margins in the pose
-            mg = pose_margins(self.sensor, fm[pf], fP[pf], pl, zhat, H, Sx, clear, shift[pi], cfg.p_detect,
-                              cfg.edge_range, cfg.edge_bearing)
+            mg = pose_margins(self.sensor, fm, fP, pf, pl, zhat, H, Sx, clear, shift[pi], cfg.p_detect,
+                              cfg.edge_range, cfg.edge_bearing, kernel=self.use_kernel)
             pd = mg.pd
         else:
             # probability of detection: p_detect times the probability, under the mode's predicted
@@ -240,16 +239,8 @@ class MultiHypothesisTracker:
             sb = np.hypot(np.sqrt(S[:, 1, 1]), cfg.edge_bearing)
             pd = (cfg.p_detect * clear * ndtr((sc.max_range - zhat[:, 0]) / sr)
                   * ndtr((sc.half_fov - np.abs(zhat[:, 1])) / sb))
-        # S is 2x2 symmetric: determinant and quadratic form in closed form (batched
-        # np.linalg on 10^5 tiny matrices costs more than the arithmetic)
-        sa, sb_, sc_ = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
-        detS = sa * sc_ - sb_ * sb_
-        same = det_ids[pb] == lm_ids[:, None]  # (P, D)
-        nu = innovation(det_z[pb], zhat[:, None, :])  # (P, D, 2)
-        n0, n1 = nu[..., 0], nu[..., 1]
-        d2 = (sc_[:, None] * n0 * n0 - 2.0 * sb_[:, None] * n0 * n1 + sa[:, None] * n1 * n1) / detS[:, None]
-        logdetS = np.log(detS)
-        k_idx, d_idx = self._assign(pf, self._gated(same, d2, logdetS, pd), d2, D)
+        d2, logdetS, gated = self._pair_gate(pb, lm_ids, zhat, S, pd, det_ids, det_z)
+        k_idx, d_idx = self._assign(pf, gated, d2, D)
 
         # ---- per-mode counts
         n_pred = np.bincount(pf[hard], minlength=B * M).reshape(B, M)
@@ -262,7 +253,7 @@ class MultiHypothesisTracker:
             matched[k_idx] = True
             log_miss = np.log1p(-np.minimum(pd, 1 - 1e-12))
             if cfg.miss_charge == "conditioned":  # the modes conditioned on what they missed
-                fm, fP, log_miss = condition_on_misses(fm, fP, pf, ~matched, mg, log_miss)
+                fm, fP, log_miss = condition_on_misses(fm, fP, pf, ~matched, mg, log_miss, kernel=self.use_kernel)
                 means, covs = fm.reshape(B, M, 3), fP.reshape(B, M, 3, 3)
             elif cfg.miss_charge == "new_information":
                 log_miss, aux_misses = self._charge_new_information(misses, pf, pl, pd, zhat, S, matched, log_miss)
@@ -278,7 +269,7 @@ class MultiHypothesisTracker:
             ll += (n_det_m - n_match) * self.log_clutter
         else:  # the paper's Eq. 4-5 on matched pairs (distance with R, as Eq. 5 writes it)
             Rinv = np.linalg.inv(Rm[k_idx])
-            nuk = nu[k_idx, d_idx]
+            nuk = innovation(det_z[pb[k_idx], d_idx], zhat[k_idx])
             d2R = np.einsum("pa,pab,pb->p", nuk, Rinv, nuk)
             ll = -0.5 * np.bincount(pf[k_idx], weights=d2R, minlength=B * M).reshape(B, M).astype(float)
 
@@ -322,6 +313,34 @@ class MultiHypothesisTracker:
         aux = {"n_pred": n_pred, "n_match": n_match, "inconsistent": inconsistent, "max_loglik": max_ll,
                "unexplained": unexplained, "misses": aux_misses}
         return means, covs, log_w, beta, alive, aux
+
+    def _pair_gaussians(self, fm, fP, pf, pl, zhat):
+        """Per predicted pair: H (P, 2, 3), R (P, 2, 2) and H P H^T (P, 2, 2), compiled
+        where numba is (:mod:`m3p.belief.pairs_kernel`)."""
+        sensor = self.sensor
+        if self.use_kernel:
+            c = sensor.cfg
+            noise = (c.range_std_growth, c.range_std, c.bearing_std_growth, c.bearing_std)
+            return pairs_kernel.gaussians(fm, fP, pf, pl, zhat, sensor.lm_xy, noise)
+        H = sensor.dh_dx(fm[pf], sensor.lm_xy[pl])
+        return H, sensor.R(zhat[:, 0]), _sandwich_2x3(H, fP[pf])
+
+    def _pair_gate(self, pb, lm_ids, zhat, S, pd, det_ids, det_z):
+        """Per predicted pair (of mixture pb) and detection of its mixture: d2 (P, D), the
+        Mahalanobis distance under S, log det S (P,) and the gate (:meth:`_gated`)."""
+        chi2_gate = self.gate if self.cfg.gate != "likelihood" else 0.0
+        if self.use_kernel:
+            return pairs_kernel.gate(pb, lm_ids, zhat, S, pd, det_ids, det_z, self.log_clutter, chi2_gate)
+        # S is 2x2 symmetric: determinant and quadratic form in closed form (batched
+        # np.linalg on 10^5 tiny matrices costs more than the arithmetic)
+        sa, sb, sc = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
+        detS = sa * sc - sb * sb
+        same = det_ids[pb] == lm_ids[:, None]  # (P, D)
+        nu = innovation(det_z[pb], zhat[:, None, :])  # (P, D, 2)
+        n0, n1 = nu[..., 0], nu[..., 1]
+        d2 = (sc[:, None] * n0 * n0 - 2.0 * sb[:, None] * n0 * n1 + sa[:, None] * n1 * n1) / detS[:, None]
+        logdetS = np.log(detS)
+        return d2, logdetS, self._gated(same, d2, logdetS, pd)
 
     def _gated(self, same, d2, logdetS, pd):
         """(P, D) the (pair, detection) candidates for matching: the same id and, with

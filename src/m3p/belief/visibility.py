@@ -41,6 +41,7 @@ import numpy as np
 from scipy.special import log_ndtr, ndtr
 
 from ..geometry import wrap_angle
+from . import margins_kernel
 
 # a miss less likely than this to have been a detection does not move the mode (it costs under
 # 0.02 nats and would move it by a small part of its std)
@@ -77,20 +78,27 @@ class Margins:
         return J
 
 
-def pose_margins(sensor, fm_pair, fP_pair, lm_idx, zhat, H, Sx, clear, shift_pair, p_detect, edge_range,
-                 edge_bearing):
-    """The margins of every predicted pair: its mode's mean fm_pair (P, 3) and covariance
-    fP_pair (P, 3, 3), the pose share of its predicted observation's covariance Sx = H P H^T,
-    and the sensor's ``clear`` and sideways ``shift``."""
-    n = len(zhat)
+def pose_margins(sensor, fm, fP, pf, lm_idx, zhat, H, Sx, clear, shift_pair, p_detect, edge_range,
+                 edge_bearing, kernel: bool = False):
+    """The margins of every predicted pair: its mode pf (P,) of fm (N, 3) / fP (N, 3, 3), the
+    pose share of its predicted observation's covariance Sx = H P H^T, and the sensor's
+    ``clear`` and sideways ``shift``. ``kernel``: compiled (:mod:`m3p.belief.margins_kernel`)."""
     sc = sensor.cfg
+    e2 = np.array([edge_range ** 2, edge_bearing ** 2, 0.0])
+    side = np.where(zhat[:, 1] >= 0.0, 1.0, -1.0)
+    if kernel:
+        m, kappa, other, pd, occ_normal = margins_kernel.margins(
+            fm, fP, pf, lm_idx, zhat, Sx, clear, shift_pair, sc.max_range, sc.half_fov, e2, p_detect, NO_EDGE,
+            sensor.occlusion_arrays())
+        return Margins(kappa, m, e2, other, pd, H, side, occ_normal)
+    fm_pair, fP_pair = fm[pf], fP[pf]
+    n = len(zhat)
     m = np.full((n, 3), NO_EDGE)
     var = np.ones((n, 3))
     m[:, 0] = sc.max_range - zhat[:, 0]
     m[:, 1] = sc.half_fov - np.abs(zhat[:, 1])
     var[:, 0] = Sx[:, 0, 0]  # the range margin's gradient is -H_r, the bearing's -+H_b
     var[:, 1] = Sx[:, 1, 1]
-    e2 = np.array([edge_range ** 2, edge_bearing ** 2, 0.0])
     occ_normal = np.zeros((n, 2))
     linear = (clear == 0.25) | (clear == 0.75)  # seen from one side point only: an edge between
     edge = np.flatnonzero(linear)
@@ -104,15 +112,17 @@ def pose_margins(sensor, fm_pair, fP_pair, lm_idx, zhat, H, Sx, clear, shift_pai
         var[edge, 2] = np.einsum("na,nab,nb->n", g, fP_pair[edge, :2, :2], g)
     other = float(p_detect) * np.where(linear, 1.0, clear)
     kappa = m / np.sqrt(np.maximum(var + e2, 1e-24))
-    side = np.where(zhat[:, 1] >= 0.0, 1.0, -1.0)
     return Margins(kappa, m, e2, other, other * ndtr(kappa).prod(axis=1), H, side, occ_normal)
 
 
-def condition_on_misses(fm, fP, pf, missed, mg: Margins, log_miss):
+def condition_on_misses(fm, fP, pf, missed, mg: Margins, log_miss, kernel: bool = False):
     """Condition every mode on the landmarks it predicted and did not see, at each miss's
     limiting edge. fm (N, 3), fP (N, 3, 3): flat predicted modes; pf (P,) the flat mode of each
     predicted pair, ``missed`` (P,) bool. Returns new (fm, fP) and ``log_miss`` (P,), the
-    pairs' log(1 - pd), with each conditioned miss's replaced by its sequential normaliser."""
+    pairs' log(1 - pd), with each conditioned miss's replaced by its sequential normaliser.
+    ``kernel``: compiled (:mod:`m3p.belief.margins_kernel`), the same to round-off."""
+    if kernel:
+        return margins_kernel.condition_all(fm, fP, pf, missed, mg, log_miss, MIN_PD)
     sel = np.flatnonzero(missed & (mg.pd > MIN_PD))
     if len(sel) == 0:
         return fm, fP, log_miss

@@ -350,6 +350,13 @@ class LandmarkSensor:
         n, l = np.nonzero(r2 <= rmax * rmax)
         return n, l, dx[n, l], dy[n, l], r2[n, l]
 
+    def occlusion_arrays(self) -> tuple:
+        """What the compiled occlusion test (:func:`m3p.models.visibility_kernel._occluded`)
+        reads, as one tuple: (lm_xy, tmin, tmax, n_bins, segs, occ_idx, end_eps, tol)."""
+        f32 = np.zeros((0, 1), dtype=np.float32)
+        return (self.lm_xy, f32 if self._tmin is None else self._tmin, f32 if self._tmax is None else self._tmax,
+                self.N_BINS, self._segs, self._occ_idx, 1e-9, self._tol)
+
     def occluded(self, p0, lm_idx):
         """(P,) whether the ray p0[k] -> landmark lm_idx[k] crosses an occluding edge (compiled
         where numba is available, the same answers)."""
