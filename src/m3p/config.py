@@ -325,9 +325,6 @@ class PlannerConfig(_Validated):
     objective: str = "gain"
     rate_offset: float = 1.0  # s: the stop, the replan and the scans a decision costs besides its motion
     max_targets_per_mode: int = 2  # candidates per mode (best targets by Alg. 2 + tie-breaks)
-    # and per mode this many more: the nodes reached first of those expected to tell the modes
-    # apart at least as well (m3p.planning.targets)
-    soonest_targets_per_mode: int = 0
     # rollouts are exact (the tracker on candidates x modes mixtures) while candidates x modes^2
     # (mode-states per rollout step) stays at or under this; above, the gain is estimated by
     # counting the hypotheses each candidate leaves (m3p.planning.counting). The cost of exact
@@ -360,7 +357,6 @@ class PlannerConfig(_Validated):
         "time_weight": dict(lo=0),
         "rate_offset": dict(lo=0, lo_open=True),
         "max_targets_per_mode": dict(lo=1, integer=True),
-        "soonest_targets_per_mode": dict(lo=0, integer=True),
         "exact_rollout_limit": dict(lo=0, integer=True),
         "max_planning_modes": dict(lo=2, integer=True),
         "grid_resolution": dict(lo=0.001, hi=0.2),

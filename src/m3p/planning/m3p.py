@@ -88,7 +88,7 @@ class M3PPlanner(SafePlanner):
         wide = len(belief) > cfg.max_planning_modes
         full, belief = belief, _heaviest(belief, cfg.max_planning_modes)
         targets = select_targets(belief, ctx.graph, ctx.world, ctx.sensor, cfg.neighbourhood_radius,
-                                 per_mode=cfg.max_targets_per_mode, soonest=cfg.soonest_targets_per_mode)
+                                 per_mode=cfg.max_targets_per_mode)
         cands = []
         for i, (tl, mode_paths) in enumerate(zip(targets, self._paths(belief, targets, rng))):
             for tg, path in zip(tl, mode_paths):

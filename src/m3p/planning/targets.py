@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from ..geometry import angle_diff, se2_between, se2_compose
+from ..geometry import se2_between, se2_compose
 
 
 @dataclass
@@ -32,12 +32,8 @@ class Target:
     radius: float  # R used
 
 
-def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 1, shortlist: int = 300,
-                   soonest: int = 0):
-    """Targets for every mode of the belief: a list (per mode) of up to ``per_mode`` Targets by
-    Alg. 2 (then the tie-breaks), and ``soonest`` more: of the nodes expected to tell the modes
-    apart at least as well as the best of those, the ones the robot reaches first
-    (:func:`travel_time_estimate` from the mode's mean)."""
+def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 1, shortlist: int = 300):
+    """Targets for every mode of the belief: a list (per mode) of up to ``per_mode`` Targets."""
     M = len(belief)
     mu = belief.means
     w = belief.weights
@@ -71,22 +67,15 @@ def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 
             seeing = np.flatnonzero(~blind)[np.lexsort((dist[~blind], alg2[~blind]))][:shortlist]
             near_blind = np.flatnonzero(blind)[np.argsort(dist[blind], kind="stable")][:shortlist // 3]
             order = np.concatenate([seeing, near_blind])
-            n_alg2 = len(order)  # Alg. 2's shortlist; then the nodes reached first, for ``soonest``
-            t_est = travel_time_estimate(mu[i], graph.nodes[cand], world.motion)
-            if soonest:
-                first = np.argsort(t_est, kind="stable")[:shortlist // 3]
-                order = np.concatenate([order, first[~np.isin(first, order)]])
-            cand, alg2, dist, t_est = cand[order], alg2[order], dist[order], t_est[order]
+            cand, alg2, dist = cand[order], alg2[order], dist[order]
             conf = expected_confusion(belief, i, graph.nodes[cand], graph.id_values, world, sensor)
             total = float(w.sum() - w[i])
             told_none = conf >= total - 1e-12
-            if told_none[:n_alg2].all() and R < diag:
+            if told_none.all() and R < diag:
                 still.append(i)
                 continue
-            rank = np.lexsort((dist[:n_alg2], conf[:n_alg2], alg2[:n_alg2], told_none[:n_alg2]))[:per_mode]
-            if soonest:
-                rank = np.concatenate([rank, _soonest(rank, conf, told_none, t_est, soonest)])
-            for k in rank:
+            rank = np.lexsort((dist, conf, alg2, told_none))
+            for k in rank[:per_mode]:
                 out[i].append(Target(mode=i, node=int(cand[k]), pose=graph.nodes[cand[k]].copy(),
                                      alg2_weight=float(alg2[k]), confusion=float(conf[k]), radius=R))
         pending = still
@@ -94,27 +83,6 @@ def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 
             break
         R = min(2 * R, diag)
     return out
-
-
-def _soonest(picked, conf, told_none, t_est, k):
-    """Up to k more nodes (indices), not among ``picked``: those expected to tell the modes
-    apart at least as well as the best picked one (confusion no larger), soonest first."""
-    ok = (conf <= conf[picked].min() + 1e-12) & ~told_none
-    ok[picked] = False
-    idx = np.flatnonzero(ok)
-    return idx[np.argsort(t_est[idx], kind="stable")[:k]]
-
-
-def travel_time_estimate(pose, nodes, motion) -> np.ndarray:
-    """(n,) seconds a unicycle needs from ``pose`` to each node (x, y, heading): turn to face
-    it, drive the straight line, turn to its heading, at the motion limits (the straight line
-    ignores walls: a lower bound of the path's drive, used only to rank)."""
-    d = nodes[:, :2] - pose[:2]
-    dist = np.hypot(d[:, 0], d[:, 1])
-    face = np.arctan2(d[:, 1], d[:, 0])
-    turn = np.abs(angle_diff(face, pose[2])) + np.abs(angle_diff(nodes[:, 2], face))
-    turn = np.where(dist < 0.05, np.abs(angle_diff(nodes[:, 2], pose[2])), turn)
-    return dist / motion.max_speed + turn / motion.max_turn_rate
 
 
 # what counts as surely seen and as possibly seen when two hypotheses' views are compared:
