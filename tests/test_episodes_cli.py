@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 
+import m3p
 from m3p.sim import EpisodeOptions, run_episode
 from m3p.world import load_world
 
@@ -57,7 +58,7 @@ def test_same_seed_same_summary_in_two_processes(tmp_path, faults):
         r = _cli("run", "maze", "--seed", "6", "--json", "--max-time", "60", *faults)
         assert r.returncode == 0, r.stderr
         s = json.loads(r.stdout)
-        for k in ("wall_s", "planning_wall_s"):
+        for k in ("wall_s", "planning_wall_s", "peak_rss_mb"):  # the machine's, not the episode's
             s.pop(k)
         outs.append(s)
     assert outs[0] == outs[1]
@@ -79,9 +80,16 @@ def test_json_mode_prints_exactly_one_object(tmp_path):
     s = json.loads(r.stdout)
     for k in ("world", "planner", "seed", "true_start", "initial_modes", "localized", "correct", "final_error_m",
               "final_heading_error_rad", "time_to_localize_s", "path_length_m", "replans", "collisions",
-              "planning_wall_s", "wall_s"):
+              "planning_wall_s", "wall_s", "software"):
         assert k in s
     assert "replan" in r.stderr
+    # what made it: the versions of this process's libraries (the CLI's subprocess runs the same venv)
+    import numba
+    import scipy
+
+    assert s["software"]["numpy"] == np.__version__ and s["software"]["scipy"] == scipy.__version__
+    assert s["software"]["numba"] == numba.__version__ and s["software"]["m3p"] == m3p.__version__
+    assert s["software"]["cpu"] and s["software"]["python"].count(".") == 2
 
 
 def test_worlds_and_show(tmp_path):

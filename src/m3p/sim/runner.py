@@ -16,6 +16,7 @@ from pathlib import Path
 from ..agent import INITIALIZING, LocalizationAgent
 from ..belief import GaussianMixtureBelief
 from ..config import Config
+from ..provenance import software
 from .env import SimEnv
 from .log import EpisodeLog
 from .metrics import is_correct, pose_errors, truth_held
@@ -211,6 +212,7 @@ class _Recorder:
             # true mode lost are recoveries, counted in detector_alarms only)
             "false_alarms": sum(1 for a, held in self.alarms if held and (k is None or a < k)),
             "reinits": self.reinits,
+            "software": software(),  # what made it: m3p's and the libraries' versions, the CPU
         }
         if opt.oracle:
             # the bound: initialization, then the shortest travel to a pose that tells the truth apart
