@@ -60,6 +60,24 @@ def test_report_of_planners_at_100_and_0_percent_draws_every_figure(tmp_path):
         assert (tmp_path / f).stat().st_size > 0
 
 
+def test_the_report_says_which_installs_made_its_episodes(tmp_path):
+    a = {"m3p": "0.1.0", "python": "3.11.2", "numpy": "2.4.6", "scipy": "1.17.1", "numba": "0.68.1",
+         "machine": "x86_64", "cpu": "CPU A"}
+    recs = _records("w", "m3p", True) + _records("w", "spin", False)
+    for k, r in enumerate(recs):
+        if k < 5:
+            r["software"] = a
+        elif k < 7:
+            r["software"] = dict(a, numpy="1.26.4")
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    write_report(tmp_path)
+    md, html = (tmp_path / "report.md").read_text(), (tmp_path / "report.html").read_text()
+    for text in (md, html):
+        assert "numpy 2.4.6, scipy 1.17.1, numba 0.68.1, x86_64, CPU A: 5 episodes." in text
+        assert "numpy 1.26.4, scipy 1.17.1, numba 0.68.1, x86_64, CPU A: 2 episodes." in text
+        assert "1 episode of this table did not record what made them" in text
+
+
 def test_a_failing_figure_costs_neither_the_report_nor_the_episodes(tmp_path, monkeypatch, capsys):
     from m3p import cli, report
 

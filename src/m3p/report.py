@@ -151,6 +151,7 @@ def _report_html(directory, stats, records, command) -> str:
            "0.3 rad) with no collision; median [quartiles], times and ratios over the successes.</p>"]
     if command:
         out.append(f"<pre>{escape(command)}</pre>")
+    out += [f"<p>{escape(line)}</p>" for line in _made_with(records) if line]
     for w, byp in stats.items():
         out.append(f"<h2>{escape(world_title(w))}</h2><table><tr>" + "".join(f"<th>{h}</th>" for h in head) + "</tr>")
         for p in _order(byp):
@@ -180,6 +181,27 @@ def _report_html(directory, stats, records, command) -> str:
     return "\n".join(out)
 
 
+def _made_with(records) -> list[str]:
+    """One line per install that ran episodes (each record's ``software``), with its count: a
+    table whose episodes came from two installs says so (they can round differently)."""
+    seen = {}
+    for r in records:
+        sw = r.get("software")
+        key = None if not sw else (f"m3p {sw.get('m3p')}, Python {sw.get('python')}, numpy {sw.get('numpy')}, "
+                                   f"scipy {sw.get('scipy')}, numba {sw.get('numba')}, {sw.get('machine')}, "
+                                   f"{sw.get('cpu')}")
+        seen[key] = seen.get(key, 0) + 1
+    lines = [f"Made with {k}: {_episodes(n)}." for k, n in seen.items() if k is not None]
+    if None in seen:
+        lines.append(f"{_episodes(seen[None])} of this table did not record what made them (run before m3p "
+                     "recorded it).")
+    return lines + [""] if lines else []
+
+
+def _episodes(n: int) -> str:
+    return f"{n} episode" + ("" if n == 1 else "s")
+
+
 def _report_lines(stats, records, command):
     lines = ["# Benchmark report", ""]
     if command:
@@ -189,6 +211,7 @@ def _report_lines(stats, records, command):
               "successful episodes; the oracle is initialization plus the shortest travel to a pose that "
               "tells the true hypothesis apart from every other (a lower bound). False alarms: the kidnap "
               "detector firing while a mode still held the truth, per hour of simulated time.", ""]
+    lines += _made_with(records)
     for w, byp in stats.items():
         lines += [f"## {world_title(w)}", "",
                   "| planner | episodes | success (95% CI) | wrong mode | not localized | time to localize s "
