@@ -140,11 +140,12 @@ def replan_reason(ctx: PlanningContext, policy, belief, ids_at_plan, on_mode_cha
     if len(us):
         world, motion = ctx.world, ctx.motion
         watch = (belief.weights > ctx.tracker.cfg.delta_w) & ~world.in_collision(belief.means)
-        x = belief.means[watch]
+        x, states = belief.means[watch], []
         for u in us:
             x = motion.f(x, np.broadcast_to(u, (len(x), 2)))
-            if world.in_collision(x).any():
-                return "expected collision"
+            states.append(x)
+        if states and world.in_collision(np.concatenate(states)).any():  # one exact test of every step's poses
+            return "expected collision"
     return ""
 
 
