@@ -78,6 +78,19 @@ def test_the_report_says_which_installs_made_its_episodes(tmp_path):
         assert "1 episode of this table did not record what made them" in text
 
 
+def test_redrawing_a_report_keeps_the_command_that_made_it(tmp_path):
+    recs = _records("w", "m3p", True)
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    cmd = "m3p bench w --planners m3p --seeds 0:4 --out d"
+    write_report(tmp_path, command=cmd)
+    write_report(tmp_path)  # as `m3p report DIR` does
+    assert f"Command:\n\n```\n{cmd}\n```" in (tmp_path / "report.md").read_text()
+    assert cmd in (tmp_path / "report.html").read_text()
+    (tmp_path / "report.md").unlink()
+    write_report(tmp_path)  # none to keep: no command block
+    assert "Command:" not in (tmp_path / "report.md").read_text()
+
+
 def test_a_failing_figure_costs_neither_the_report_nor_the_episodes(tmp_path, monkeypatch, capsys):
     from m3p import cli, report
 

@@ -119,6 +119,8 @@ def write_report(directory: Path, command: str | None = None) -> Report:
     returned ``figure_errors`` (and in report.md) and costs nothing else."""
     directory = Path(directory)
     records = read_episodes(directory / "episodes.jsonl")
+    if command is None:  # `m3p report DIR` redraws a benchmark's report: keep the command that made it
+        command = _previous_command(directory / "report.md")
     stats = summarize(records)
     lines = _report_lines(stats, records, command)
     (directory / "report.md").write_text("\n".join(lines))
@@ -179,6 +181,18 @@ def _report_html(directory, stats, records, command) -> str:
         out.append(f"<div><img src='{f}' alt='{f}'></div>")
     out.append("</body></html>")
     return "\n".join(out)
+
+
+def _previous_command(report_md: Path) -> str | None:
+    """The command block of an earlier report.md (as :func:`_report_lines` writes it), or None."""
+    try:
+        lines = report_md.read_text().split("\n")
+    except OSError:
+        return None
+    if len(lines) > 4 and lines[2] == "Command:" and lines[4] == "```":
+        end = lines.index("```", 5) if "```" in lines[5:] else None
+        return "\n".join(lines[5:end]) if end else None
+    return None
 
 
 def _made_with(records) -> list[str]:
