@@ -496,3 +496,69 @@ def test_the_tracker_step_split_over_threads_gives_one_calls_step_to_the_bit(bui
             np.testing.assert_array_equal(a, b)
         for key in ("n_pred", "n_match", "unexplained"):
             np.testing.assert_array_equal(one[5][key], split[5][key])
+
+
+def _drive_both(world, rng, n_paths=12, steps=400):
+    """Paths of the planner's grid search from free starts, followed by both controllers from
+    perturbed starts with the motion model, step by step; yields each step's two outputs."""
+    from m3p.models.motion import UnicycleModel
+    from m3p.planning.policy import Controller, PathSet
+
+    cfg = Config().planner
+    gp = GridPlanner(FreeGrid(world, cfg.grid_resolution, cfg.clearance_margin))
+    pts = world.sample_free(8 * n_paths, rng=rng)
+    pts = pts[gp.grid.free_many(pts)]
+    starts, ends = pts[:n_paths], pts[n_paths:2 * n_paths]
+    paths = []
+    for s, g in zip(starts, ends):
+        search = gp.from_start(s)
+        paths.append(gp.path(search, g) if np.isfinite(search[0][gp.cell(g)]) else None)
+    keep = [k for k, p in enumerate(paths) if p is not None]
+    assert len(keep) >= n_paths // 2
+    ps = PathSet.from_paths([paths[k] for k in keep], ends[keep, 2])
+    rows = np.repeat(np.arange(len(keep)), 3)  # three estimates per path, as rollouts share paths
+    x = np.column_stack([ps.pts[rows, 0] + rng.normal(0.0, 0.05, (len(rows), 2)),
+                         rng.uniform(-np.pi, np.pi, len(rows))])
+    compiled = Controller(world.motion, cfg.lookahead, cfg.heading_gain, compiled=True)
+    plain = Controller(world.motion, cfg.lookahead, cfg.heading_gain, compiled=False)
+    motion = UnicycleModel(world.motion)
+    prog = np.zeros(len(rows))
+    for _ in range(steps):
+        a = compiled.control(x, ps, prog, rows=rows)
+        b = plain.control(x, ps, prog, rows=rows)
+        yield a, b
+        x, prog = motion.f(x, b[0]), b[1]
+
+
+def test_the_compiled_controller_gives_the_numpy_controls_to_the_bit(building):
+    arrived = 0
+    for world in _worlds(building):
+        for (ua, pa, da), (ub, pb, db) in _drive_both(world, np.random.default_rng(5)):
+            assert ua.tobytes() == ub.tobytes() and pa.tobytes() == pb.tobytes()  # signed zeros too
+            np.testing.assert_array_equal(da, db)
+        arrived += int(db.sum())
+    assert arrived >= 40  # the runs reached their targets' headings: the final turn was compared too
+
+
+def test_the_compiled_controller_equals_the_numpy_one_off_the_path_and_at_any_progress():
+    """Random polylines (short and long segments, repeated end points from the padding),
+    estimates on, near and far from them, any progress: the rows the rollouts cannot reach."""
+    from m3p.planning.policy import Controller, PathSet
+
+    world, rng = load_world("maze"), np.random.default_rng(11)
+    compiled = Controller(world.motion, 0.3, 1.5, compiled=True)
+    plain = Controller(world.motion, 0.3, 1.5, compiled=False)
+    for trial in range(150):
+        C = int(rng.integers(1, 12))
+        paths = [np.cumsum(rng.normal(size=(int(rng.integers(2, 25)), 2)) * rng.choice([0.01, 0.1, 0.5]), axis=0)
+                 for _ in range(C)]
+        ps = PathSet.from_paths(paths, rng.uniform(-np.pi, np.pi, C))
+        B = int(rng.integers(1, 100))
+        rows = rng.integers(0, C, B)
+        near = ps.pts[rows, -1] if trial % 3 == 0 else ps.pts[rows, rng.integers(0, ps.pts.shape[1], B)]
+        est = np.column_stack([near + rng.normal(size=(B, 2)) * rng.choice([0.0, 0.01, 0.3]),
+                               rng.uniform(-np.pi, np.pi, B)])
+        prog = rng.uniform(0.0, 1.0, B) * ps.total[rows] * rng.choice([0.0, 1.0])
+        (ua, pa, da), (ub, pb, db) = compiled.control(est, ps, prog, rows=rows), plain.control(est, ps, prog, rows=rows)
+        assert ua.tobytes() == ub.tobytes() and pa.tobytes() == pb.tobytes(), trial
+        np.testing.assert_array_equal(da, db)

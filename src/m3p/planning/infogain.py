@@ -77,7 +77,7 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
         if len(a) == 0:
             break
         est = means[a, own[a]]
-        u, progress[a], done = controller.control(est, rp.take(a), progress[a])
+        u, progress[a], done = controller.control(est, rp, progress[a], rows=a)
         truth[a] = tracker.motion.f(truth[a], u)
         hit = world.in_collision(truth[a])
         collided_at[a[hit]] = t

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import angle_diff
+from ..jit import available as jit_available
+from .controller_kernel import control_rows
 
 
 @dataclass
@@ -47,7 +49,7 @@ def drive_alongside(controller, motion, x_own, x, paths, progress, a):
     path by the controller, and every pose of x (C, K, 3) makes the same motion from where it
     is (the counting estimate's and the collision pricing's rollouts). Updates x_own, x and
     progress in place; returns (x[a] after the step, done (len(a),))."""
-    u, progress[a], done = controller.control(x_own[a], paths.take(a), progress[a])
+    u, progress[a], done = controller.control(x_own[a], paths, progress[a], rows=a)
     x_own[a] = motion.f(x_own[a], u)
     xa = motion.f(x[a], np.repeat(u[:, None, :], x.shape[1], axis=1))
     x[a] = xa
@@ -55,10 +57,13 @@ def drive_alongside(controller, motion, x_own, x, paths, progress, a):
 
 
 class Controller:
-    """u = control(est, paths, progress): pure pursuit + turn in place + final alignment."""
+    """u = control(est, paths, progress): pure pursuit + turn in place + final alignment.
+    ``compiled``: run the compiled kernel (:mod:`m3p.planning.controller_kernel`, the same
+    operations) where numba is installed, else numpy."""
 
     def __init__(self, motion_cfg, lookahead: float, heading_gain: float, goal_tol: float = 0.04,
-                 heading_tol: float = 0.05, turn_in_place: float = 0.6):
+                 heading_tol: float = 0.05, turn_in_place: float = 0.6, compiled: bool = True):
+        self.compiled = bool(compiled) and jit_available()
         self.vmax = motion_cfg.max_speed
         self.wmax = motion_cfg.max_turn_rate
         self.lookahead = lookahead
@@ -67,9 +72,18 @@ class Controller:
         self.heading_tol = heading_tol
         self.turn_in_place = turn_in_place
 
-    def control(self, est, paths: PathSet, progress):
-        """est (B, 3); paths with B rows; progress (B,) arc length reached.
-        Returns (u (B, 2), progress (B,), done (B,))."""
+    def control(self, est, paths: PathSet, progress, rows=None):
+        """est (B, 3); paths with B rows, or ``rows`` (B,) the path row of each estimate;
+        progress (B,) arc length reached. Returns (u (B, 2), progress (B,), done (B,))."""
+        if self.compiled:
+            rows = np.arange(len(est)) if rows is None else np.asarray(rows, dtype=np.int64)
+            return control_rows(np.ascontiguousarray(est, dtype=float), rows, paths.pts, paths.s, paths.total,
+                                paths.final_heading, np.asarray(progress, dtype=float), float(self.vmax),
+                                float(self.wmax), float(self.lookahead), float(self.k), float(self.goal_tol),
+                                float(self.heading_tol), float(self.turn_in_place))
+        return self._control_numpy(est, paths if rows is None else paths.take(rows), progress)
+
+    def _control_numpy(self, est, paths: PathSet, progress):
         B = len(est)
         a = paths.pts[:, :-1]
         d = paths.pts[:, 1:] - a
