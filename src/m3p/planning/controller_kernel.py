@@ -87,13 +87,13 @@ def control_rows(est, rows, pts, s, total, final_heading, progress, vmax, wmax, 
     prog = np.empty(B)
     done = np.zeros(B, dtype=np.bool_)
     far = 3.0 * lookahead
+    last = pts.shape[1] - 1
     for b in range(B):
         r = rows[b]
         ex, ey, eth = est[b, 0], est[b, 1], est[b, 2]
         p = _progress(ex, ey, pts, s, r, progress[b])
         e, d_la = _aim(ex, ey, eth, pts, s, total[r], r, p, lookahead)
-        P = pts.shape[1]
-        to_end = math.hypot(pts[r, P - 1, 0] - ex, pts[r, P - 1, 1] - ey)
+        to_end = math.hypot(pts[r, last, 0] - ex, pts[r, last, 1] - ey)
         arrived = p >= total[r] - 0.05 and to_end < goal_tol
         remaining = max(total[r] - p, to_end)
         v = vmax * _clip(math.cos(e), 0.0, 1.0) * _clip(remaining / 0.25 + 0.2, 0.0, 1.0)
