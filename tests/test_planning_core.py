@@ -137,6 +137,41 @@ def test_the_counting_estimate_chooses_as_well_as_exact_rollouts_on_small_belief
     assert checked >= 2
 
 
+def test_rollouts_sharing_a_mixture_score_as_rollouts_that_do_not():
+    """Rollouts with the same truth and controls so far share one mixture: bit for bit what
+    each one stepping its own gives (maze and office beliefs after initialization, random
+    weights, with and without negative-information accounts)."""
+    import dataclasses
+
+    from m3p.perf import _initialized
+    from m3p.planning.m3p import M3PPlanner
+    from m3p.world import load_world
+
+    rng = np.random.default_rng(4)
+    shared = 0
+    evidence = ({}, {}, {"miss_charge": "new_information", "hit_charge": "every_scan"}, {"miss_charge": "every_scan"})
+    for name, tracker in zip(("maze", "office", "maze", "four-rooms"), evidence):
+        world, cfg = load_world(name), Config()
+        cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, **tracker))
+        ctx = make_context(world, cfg)
+        pose = world.sample_free(1, rng=rng, margin=0.05)[0]
+        b = _initialized(world, cfg, pose, context=ctx)[0].belief
+        if len(b) < 2:
+            continue
+        b = dataclasses.replace(b, log_weights=np.log(rng.dirichlet(np.ones(len(b)))))
+        d = M3PPlanner(ctx).plan(b, rng=np.random.default_rng(0))
+        c = d.candidates
+        paths = PathSet.from_paths([k.path for k in c], [k.target[2] for k in c])
+        ev = [evaluate_candidates(b, np.array([k.mode for k in c]), paths, ctx.controller, ctx.tracker, ctx.sensor,
+                                  ctx.world, horizon_steps=ctx.horizon_steps, c_fail=cfg.planner.c_fail,
+                                  time_weight=cfg.planner.time_weight, share=s) for s in (True, False)]
+        for f in ("score", "gain", "collision_prob", "expected_time", "removed", "final_entropy"):
+            np.testing.assert_array_equal(getattr(ev[0], f), getattr(ev[1], f))
+        assert ev[0].steps == ev[1].steps
+        shared += 1
+    assert shared >= 2
+
+
 def test_large_beliefs_switch_to_the_estimate(ctx):
     from m3p.planning.m3p import M3PPlanner
 

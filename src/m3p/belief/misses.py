@@ -101,6 +101,20 @@ class MissLedger:
         return MissLedger.of_pairs(keys, np.tile(self.pd, copies), np.tile(self.z, (copies, 1)))
 
 
+    def take(self, idx, modes_per_mixture: int, n_landmarks: int) -> "MissLedger":
+        """The accounts of mixtures ``idx`` (flat mode b * modes_per_mixture + m), renumbered
+        as mixtures 0..len(idx)-1 in that order; a mixture taken twice is copied."""
+        idx = np.asarray(idx, dtype=np.int64)
+        if len(self.keys) == 0 or len(idx) == 0:
+            return MissLedger.empty()
+        span = int(modes_per_mixture) * int(n_landmarks)
+        lo, hi = np.searchsorted(self.keys, idx * span), np.searchsorted(self.keys, (idx + 1) * span)
+        cnt = hi - lo
+        sel = np.repeat(lo - np.cumsum(cnt) + cnt, cnt) + np.arange(int(cnt.sum()))
+        shift = np.repeat((np.arange(len(idx)) - idx) * span, cnt)
+        return MissLedger(self.keys[sel] + shift, self.pd[sel], self.z[sel])
+
+
 def id_to_position_map(ids) -> np.ndarray:
     """An array indexed by mode id giving the mode's position (-1 for ids not present)."""
     ids = np.asarray(ids, dtype=np.int64)

@@ -41,74 +41,109 @@ def weight_entropy(w):
 def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, world, *,
                         horizon_steps: int, c_fail: float, time_weight: float,
                         objective: str = "gain", rate_offset: float = 1.0,
-                        wall_cap: float | None = None) -> Evaluation:
+                        wall_cap: float | None = None, share: bool = True) -> Evaluation:
     """cand_modes (C,) mode index of each candidate; paths a PathSet with C rows. The rollouts
     stop at ``horizon_steps`` (so runs repeat); ``wall_cap`` (s) is a safety cap only: past it
     the rollouts end where they are and are scored as they stand (reported in ``truncated``).
 
     ``objective`` "gain" is the paper's: expected modes removed minus c_fail / T, minus
     ``time_weight`` per expected second. "rate" divides the same expected gain by the expected
-    duration plus ``rate_offset`` s (modes removed per second), then subtracts the time term."""
+    duration plus ``rate_offset`` s (modes removed per second), then subtracts the time term.
+
+    Rollouts that have had the same truth and the same controls so far have the same belief
+    (it starts from one belief and everything after is noise-free): they share one mixture,
+    which is stepped once, until their controls differ. Candidates that all turn in place
+    first share their first seconds (on the maze's 8-mode benchmark belief, 16 candidates
+    share their first 2.5 s). ``share=False``: every rollout steps its own mixture (the
+    reference the tests hold the shared rollouts to, bit for bit)."""
     t_start = time.perf_counter()
     truncated = 0
     M = len(belief)
     C = len(cand_modes)
     B = C * M
-    dt = tracker.motion.dt
     cand_of = np.repeat(np.arange(C), M)  # rollout b = (candidate c, truth j)
-    truth_of = np.tile(np.arange(M), C)
     own = np.asarray(cand_modes)[cand_of]
-    means = np.broadcast_to(belief.means, (B, M, 3)).copy()
-    covs = np.broadcast_to(belief.covs, (B, M, 3, 3)).copy()
-    log_w = np.broadcast_to(belief.log_weights, (B, M)).copy()
-    beta = np.broadcast_to(belief.beta, (B, M)).copy()
+    st = _Shared(belief, tracker, M, share)
+    slot = np.tile(np.arange(M), C)  # the shared mixture each rollout is in: one per truth at first
     alive = np.ones((B, M), dtype=bool)
-    truth = belief.means[truth_of].copy()
+    log_w = np.broadcast_to(belief.log_weights, (B, M)).copy()
     progress = np.zeros(B)
     active = np.ones(B, dtype=bool)
     collided_at = np.zeros(B)  # step of collision, 0 = none
     steps_used = np.zeros(B)
     rp = paths.take(cand_of)
-    L = tracker.n_landmarks
-    misses = tracker.batch_misses(belief, B)  # negative information charged, over flat modes b * M + m
     t = 0
     for t in range(1, horizon_steps + 1):
         a = np.flatnonzero(active)
         if len(a) == 0:
             break
-        est = means[a, own[a]]
-        u, progress[a], done = controller.control(est, rp, progress[a], rows=a)
-        truth[a] = tracker.motion.f(truth[a], u)
-        hit = world.in_collision(truth[a])
+        u, progress[a], done = controller.control(st.means[slot[a], own[a]], rp, progress[a], rows=a)
+        slot[a], hit, al = st.step(slot[a], u, tracker, sensor, world)
         collided_at[a[hit]] = t
-        ids, z = sensor.observe_batch(truth[a])
-        flat_a = (a[:, None] * M + np.arange(M)).ravel()  # the active mixtures' flat modes
-        sub = None
-        if misses is not None:
-            to_sub = np.full(B * M, -1, dtype=np.int64)
-            to_sub[flat_a] = np.arange(len(flat_a))
-            sub = misses.remap(to_sub, L)
-        m, P, lw, bt, al, aux = tracker.step_batch(means[a], covs[a], log_w[a], beta[a], alive[a], u, ids, z,
-                                                   misses=sub)
-        if misses is not None:
-            misses = aux["misses"].remap(flat_a, L)
-        means[a], covs[a], log_w[a], beta[a], alive[a] = m, P, lw, bt, al
+        alive[a], log_w[a] = al, st.log_w[slot[a]]
         steps_used[a] = t
         finished = done | hit | ~al[np.arange(len(a)), own[a]] | (al.sum(axis=1) <= 1)
         active[a[finished]] = False
         if wall_cap is not None and active.any() and time.perf_counter() - t_start > wall_cap:
             truncated = t
             break
+    return _evaluation(belief, alive, log_w, collided_at, steps_used * tracker.motion.dt, C, t, truncated,
+                       c_fail=c_fail, time_weight=time_weight, objective=objective, rate_offset=rate_offset)
+
+
+class _Shared:
+    """The rollouts' mixtures, each shared by the rollouts with its truth and control history
+    so far: means (S, M, 3), covs, log_w, beta, alive, the truth's pose (S, 3) and the accounts
+    of negative information (over flat modes s * M + m)."""
+
+    def __init__(self, belief, tracker, M, share=True):
+        self.M, self.share = M, share
+        self.means, self.covs = belief.means[None].repeat(M, 0), belief.covs[None].repeat(M, 0)
+        self.log_w = np.broadcast_to(belief.log_weights, (M, M)).copy()
+        self.beta = np.broadcast_to(belief.beta, (M, M)).copy()
+        self.alive = np.ones((M, M), dtype=bool)
+        self.truth = belief.means.copy()  # mixture j's truth is mode j
+        self.misses = tracker.batch_misses(belief, M)
+        self.L = tracker.n_landmarks
+
+    def step(self, slots, u, tracker, sensor, world):
+        """One step of the rollouts in mixtures ``slots`` (A,) with controls u (A, 2): the
+        rollouts with the same mixture and the same controls get one new mixture. Returns
+        (their new mixtures (A,), the truth collided (A,), alive (A, M))."""
+        if self.share:  # the same mixture and the same controls' bits: the same next mixture
+            key = np.column_stack([slots, np.ascontiguousarray(u).view(np.int64)])
+            _, rep, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+            inv = inv.ravel()
+        else:
+            rep = inv = np.arange(len(slots))
+        src, ug = slots[rep], u[rep]
+        truth = tracker.motion.f(self.truth[src], ug)
+        hit = world.in_collision(truth)
+        ids, z = sensor.observe_batch(truth)
+        sub = None if self.misses is None else self.misses.take(src, self.M, self.L)
+        m, P, lw, bt, al, aux = tracker.step_batch(self.means[src], self.covs[src], self.log_w[src], self.beta[src],
+                                                   self.alive[src], ug, ids, z, misses=sub)
+        self.means, self.covs, self.log_w, self.beta, self.alive, self.truth = m, P, lw, bt, al, truth
+        if self.misses is not None:
+            self.misses = aux["misses"]
+        return inv, hit[inv], al[inv]
+
+
+def _evaluation(belief, alive, log_w, collided_at, duration, C, steps, truncated, *, c_fail, time_weight,
+                objective, rate_offset) -> Evaluation:
+    """The Evaluation of rollouts b = (candidate c, truth j), each ended with ``alive`` and
+    ``log_w`` (B, M), a collision at step ``collided_at`` (B,) (0: none), after ``duration`` s."""
+    M = len(belief)
     removed = (M - alive.sum(axis=1)).reshape(C, M).astype(float)
     w = belief.weights
     penalty = np.where(collided_at > 0, c_fail / np.maximum(collided_at, 1), 0.0).reshape(C, M)
     gain = removed @ w
-    exp_time = (steps_used.reshape(C, M) * dt) @ w
+    exp_time = duration.reshape(C, M) @ w
     score = _score((removed - penalty) @ w, exp_time, objective, rate_offset) - time_weight * exp_time
     coll = (collided_at.reshape(C, M) > 0) @ w
     ent = weight_entropy(np.where(alive, np.exp(log_w), 0.0)).reshape(C, M)
     return Evaluation(score=score, gain=gain, collision_prob=coll, expected_time=exp_time,
-                      removed=removed, steps=t, final_entropy=ent, truncated=truncated)
+                      removed=removed, steps=steps, final_entropy=ent, truncated=truncated)
 
 
 def _score(expected_gain, expected_time, objective: str, rate_offset: float):
