@@ -313,7 +313,7 @@ def test_the_compiled_measurement_update_equals_the_numpy_one_to_round_off():
         assert not np.allclose(out[0][0][modes], fm[modes])  # the update did something
 
 
-def test_the_compiled_counting_tally_gives_the_numpy_estimate():
+def test_the_compiled_counting_tally_and_shared_views_give_the_numpy_estimate():
     from m3p.agent import make_context
     from m3p.belief import GaussianMixtureBelief
     from m3p.planning.counting import estimate_candidates
@@ -334,10 +334,11 @@ def test_the_compiled_counting_tally_gives_the_numpy_estimate():
     paths = PathSet.from_paths([k.path for k in c], [k.target[2] for k in c])
     out = [estimate_candidates(b, np.array([k.mode for k in c]), paths, ctx.controller, ctx.tracker, ctx.sensor,
                                world, horizon_steps=ctx.horizon_steps, c_fail=1.0, time_weight=1e-3,
-                               use_kernel=kernel) for kernel in (False, True)]
+                               use_kernel=kernel, share=share) for kernel, share in ((False, False), (True, False), (True, True))]
     assert len(c) >= 12 and out[0].removed.sum() > 0 and (out[0].removed < len(b) - 1).any()
-    for name in ("score", "gain", "collision_prob", "expected_time", "removed", "final_entropy"):
-        np.testing.assert_array_equal(getattr(out[0], name), getattr(out[1], name), err_msg=name)
+    for other in out[1:]:
+        for name in ("score", "gain", "collision_prob", "expected_time", "removed", "final_entropy"):
+            np.testing.assert_array_equal(getattr(out[0], name), getattr(other, name), err_msg=name)
 
 
 def test_the_visibility_split_over_threads_gives_one_calls_pairs_to_the_bit(building, monkeypatch):

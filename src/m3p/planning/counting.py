@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from ..jit import available as jit_available, njit
-from .infogain import Evaluation, _score, weight_entropy
+from .infogain import Evaluation, _score, same_history, weight_entropy
 from .policy import drive_alongside
 
 
@@ -35,10 +35,12 @@ def scans_to_prune(tracker_cfg) -> int:
 
 def estimate_candidates(belief, cand_modes, paths, controller, tracker, sensor, world, *, horizon_steps: int,
                         c_fail: float, time_weight: float, objective: str = "gain",
-                        rate_offset: float = 1.0, use_kernel: bool | None = None) -> Evaluation:
+                        rate_offset: float = 1.0, use_kernel: bool | None = None, share: bool = True) -> Evaluation:
     """The Evaluation of :func:`m3p.planning.infogain.evaluate_candidates`, estimated by counting.
     ``use_kernel``: each step's bookkeeping compiled (default where numba is installed) or in
-    numpy; the two give the same Evaluation."""
+    numpy; the two give the same Evaluation. Candidates whose controls have been the same so
+    far have every mode at the same pose: their views are computed once (``share=False``: for
+    each candidate, the reference the tests hold this to)."""
     use_kernel = jit_available() if use_kernel is None else use_kernel
     needed, tally = (_needed_kernel, _tally_kernel) if use_kernel else (_needed, _tally)
     M, C = len(belief), len(cand_modes)
@@ -54,19 +56,21 @@ def estimate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     removed_at = np.zeros((C, M, M), dtype=np.int32)  # step k was removed under truth j, 0 = not
     ended_at = np.zeros((C, M), dtype=np.int32)  # step the rollout under truth j ended
     collided_at = np.zeros((C, M), dtype=np.int32)
+    history = np.zeros(C, dtype=np.int64)  # candidates with the same controls so far share one
     t = 0
     for t in range(1, horizon_steps + 1):
         a = np.flatnonzero(driving)
         if len(a) == 0:
             break
-        xa, done = drive_alongside(controller, motion, x_own, x, paths, progress, a)
+        xa, done, u = drive_alongside(controller, motion, x_own, x, paths, progress, a)
+        rep, inv = same_history(history[a], u) if share else (np.arange(len(a)),) * 2
+        history[a] = inv  # candidates whose modes stand at the same poses share a history
         open_ = ended_at[a] == 0  # (A, M) truths still rolling
-        hit = world.in_collision(xa.reshape(-1, 3)).reshape(len(a), M) & open_
+        hit = world.in_collision(xa[rep].reshape(-1, 3)).reshape(len(rep), M)[inv] & open_
         collided_at[a] = np.where(hit, t, collided_at[a])
-        need = needed(a, open_, removed_at).ravel()
-        sig = np.zeros(len(a) * M, dtype=np.uint64)
-        sig[need] = _signatures(sensor, xa.reshape(-1, 3)[need], keys)
-        tally(a, sig.reshape(len(a), M), open_, hit, done, own, K, t, mismatch, removed_at, ended_at)
+        need = needed(a, open_, removed_at)
+        sig = _shared_signatures(sensor, xa[rep], need, inv, keys)
+        tally(a, sig, open_, hit, done, own, K, t, mismatch, removed_at, ended_at)
         driving[a[(ended_at[a] > 0).all(axis=1)]] = False
     ended_at = np.where(ended_at == 0, t, ended_at)
     removed = ((removed_at > 0) & (removed_at <= ended_at[:, :, None])).sum(axis=2).astype(float)
@@ -95,6 +99,18 @@ def _signatures(sensor, poses, keys):
     out = np.zeros(len(poses), dtype=np.uint64)
     np.add.at(out, n, keys[l])  # wrapping uint64 sums: a multiset hash
     return out
+
+
+def _shared_signatures(sensor, poses, need, inv, keys):
+    """(A, M) the signatures of the views ``need`` (A, M) asks for (0 elsewhere), computed once
+    for the candidates that share poses: candidate i's modes stand at ``poses[inv[i]]``."""
+    G, M = poses.shape[:2]
+    want = np.zeros((G, M), dtype=np.int64)
+    np.add.at(want, inv, need)
+    want = want.ravel() > 0
+    sig = np.zeros(G * M, dtype=np.uint64)
+    sig[want] = _signatures(sensor, poses.reshape(-1, 3)[want], keys)
+    return np.where(need, sig.reshape(G, M)[inv], np.uint64(0))
 
 
 def _needed(a, open_, removed_at):

@@ -110,10 +110,8 @@ class _Shared:
         """One step of the rollouts in mixtures ``slots`` (A,) with controls u (A, 2): the
         rollouts with the same mixture and the same controls get one new mixture. Returns
         (their new mixtures (A,), the truth collided (A,), alive (A, M))."""
-        if self.share:  # the same mixture and the same controls' bits: the same next mixture
-            key = np.column_stack([slots, np.ascontiguousarray(u).view(np.int64)])
-            _, rep, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
-            inv = inv.ravel()
+        if self.share:
+            rep, inv = same_history(slots, u)
         else:
             rep = inv = np.arange(len(slots))
         src, ug = slots[rep], u[rep]
@@ -127,6 +125,16 @@ class _Shared:
         if self.misses is not None:
             self.misses = aux["misses"]
         return inv, hit[inv], al[inv]
+
+
+def same_history(groups, u):
+    """Rollouts in ``groups`` (A,) (each a history: the same start and the same controls so
+    far) given controls u (A, 2): (rep (G,), inv (A,)), the new histories' first rollouts and
+    each rollout's new history 0..G-1. The same history and bitwise the same controls: the
+    same history, as everything after one start is noise-free."""
+    key = np.column_stack([groups, np.ascontiguousarray(u, dtype=float).view(np.int64)])
+    _, rep, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    return rep, inv.ravel()
 
 
 def _evaluation(belief, alive, log_w, collided_at, duration, C, steps, truncated, *, c_fail, time_weight,
