@@ -97,7 +97,12 @@ def _signatures(sensor, poses, keys):
     """(N,) a hash of the multiset of ids each pose sees (0 for none)."""
     n, l = sensor.visible_pairs(poses)
     out = np.zeros(len(poses), dtype=np.uint64)
-    np.add.at(out, n, keys[l])  # wrapping uint64 sums: a multiset hash
+    if len(n):  # one wrapping uint64 sum per pose's run of pairs (a multiset hash)
+        if (n[1:] < n[:-1]).any():
+            order = np.argsort(n, kind="stable")
+            n, l = n[order], l[order]
+        start = np.flatnonzero(np.concatenate([[True], n[1:] != n[:-1]]))
+        out[n[start]] = np.add.reduceat(keys[l], start)
     return out
 
 
@@ -105,9 +110,10 @@ def _shared_signatures(sensor, poses, need, inv, keys):
     """(A, M) the signatures of the views ``need`` (A, M) asks for (0 elsewhere), computed once
     for the candidates that share poses: candidate i's modes stand at ``poses[inv[i]]``."""
     G, M = poses.shape[:2]
-    want = np.zeros((G, M), dtype=np.int64)
-    np.add.at(want, inv, need)
-    want = want.ravel() > 0
+    want = np.zeros((G, M), dtype=bool)
+    i, k = np.nonzero(need)
+    want[inv[i], k] = True
+    want = want.ravel()
     sig = np.zeros(G * M, dtype=np.uint64)
     sig[want] = _signatures(sensor, poses.reshape(-1, 3)[want], keys)
     return np.where(need, sig.reshape(G, M)[inv], np.uint64(0))

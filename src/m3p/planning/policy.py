@@ -51,7 +51,7 @@ def drive_alongside(controller, motion, x_own, x, paths, progress, a):
     progress in place; returns (x[a] after the step, done (len(a),), the controls (len(a), 2))."""
     u, progress[a], done = controller.control(x_own[a], paths, progress[a], rows=a)
     x_own[a] = motion.f(x_own[a], u)
-    xa = motion.f(x[a], np.repeat(u[:, None, :], x.shape[1], axis=1))
+    xa = motion.f(x[a], u[:, None, :])
     x[a] = xa
     return xa, done, u
 
