@@ -132,9 +132,14 @@ def same_history(groups, u):
     far) given controls u (A, 2): (rep (G,), inv (A,)), the new histories' first rollouts and
     each rollout's new history 0..G-1. The same history and bitwise the same controls: the
     same history, as everything after one start is noise-free."""
-    key = np.column_stack([groups, np.ascontiguousarray(u, dtype=float).view(np.int64)])
-    _, rep, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    return rep, inv.ravel()
+    bits = np.ascontiguousarray(u, dtype=float).view(np.int64)
+    order = np.lexsort((bits[:, 1], bits[:, 0], groups))  # stable: a history's first rollout first
+    g, b0, b1 = groups[order], bits[order, 0], bits[order, 1]
+    new = np.ones(len(order), dtype=bool)
+    new[1:] = (g[1:] != g[:-1]) | (b0[1:] != b0[:-1]) | (b1[1:] != b1[:-1])
+    inv = np.empty(len(order), dtype=np.int64)
+    inv[order] = np.cumsum(new) - 1
+    return order[new], inv
 
 
 def _evaluation(belief, alive, log_w, collided_at, duration, C, steps, truncated, *, c_fail, time_weight,
