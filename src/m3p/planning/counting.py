@@ -24,7 +24,6 @@ import numpy as np
 
 from ..jit import available as jit_available, njit
 from .infogain import Evaluation, _score, same_history, weight_entropy
-from .policy import drive_alongside
 
 
 def scans_to_prune(tracker_cfg) -> int:
@@ -49,27 +48,30 @@ def estimate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     own = np.asarray(cand_modes)
     keys = _id_keys(sensor)
     x_own = belief.means[own].copy()
-    x = np.broadcast_to(belief.means, (C, M, 3)).copy()  # every mode's pose, per candidate
+    poses = belief.means[None].copy()  # (H, M, 3) every mode's pose, per history of controls
+    history = np.zeros(C, dtype=np.int64)  # each candidate's history: one for all at first
     progress = np.zeros(C)
     driving = np.ones(C, dtype=bool)
     mismatch = np.zeros((C, M, M), dtype=np.int16)  # [c, j (truth), k]: scans k's view differed
     removed_at = np.zeros((C, M, M), dtype=np.int32)  # step k was removed under truth j, 0 = not
     ended_at = np.zeros((C, M), dtype=np.int32)  # step the rollout under truth j ended
     collided_at = np.zeros((C, M), dtype=np.int32)
-    history = np.zeros(C, dtype=np.int64)  # candidates with the same controls so far share one
     t = 0
     for t in range(1, horizon_steps + 1):
         a = np.flatnonzero(driving)
         if len(a) == 0:
             break
-        xa, done, u = drive_alongside(controller, motion, x_own, x, paths, progress, a)
+        # the candidate's own mode follows its path; every mode makes the same motion
+        u, progress[a], done = controller.control(x_own[a], paths, progress[a], rows=a)
+        x_own[a] = motion.f(x_own[a], u)
         rep, inv = same_history(history[a], u) if share else (np.arange(len(a)),) * 2
-        history[a] = inv  # candidates whose modes stand at the same poses share a history
+        poses = motion.f(poses[history[a][rep]], u[rep][:, None, :])
+        history[a] = inv
         open_ = ended_at[a] == 0  # (A, M) truths still rolling
-        hit = world.in_collision(xa[rep].reshape(-1, 3)).reshape(len(rep), M)[inv] & open_
+        hit = world.in_collision(poses.reshape(-1, 3)).reshape(len(rep), M)[inv] & open_
         collided_at[a] = np.where(hit, t, collided_at[a])
         need = needed(a, open_, removed_at)
-        sig = _shared_signatures(sensor, xa[rep], need, inv, keys)
+        sig = _shared_signatures(sensor, poses, need, inv, keys)
         tally(a, sig, open_, hit, done, own, K, t, mismatch, removed_at, ended_at)
         driving[a[(ended_at[a] > 0).all(axis=1)]] = False
     ended_at = np.where(ended_at == 0, t, ended_at)
