@@ -10,7 +10,9 @@ differs from j's: that many scans of a landmark missed at ``p_detect`` bring a m
 ``delta_w`` under the tempered update. The rollout under truth j ends as the exact one does:
 the policy is done, the candidate's own mode is removed, one mode is left, the truth
 collides, or the horizon. Cost per step: C x M poses' visibility and C x M x M comparisons of
-integers, instead of C x M x M tracker mode-updates.
+integers, instead of C x M x M tracker mode-updates; candidates whose controls have been the
+same so far (all that turn in place the same way at first) have their modes at the same
+poses, which are moved and looked at once.
 
 It is a conservative estimate (views that differ only in range or bearing count as the same),
 checked against the exact objective on small beliefs in the tests.

@@ -7,6 +7,8 @@ every step the whole mixture is predicted and updated with the truth's noise-fre
 the modes removed; subtract c_fail / T if the truth would collide at step T; weight by w_j.
 All C x M rollouts advance together as one batch of B = C * M mixtures of M modes: the
 O(M^3 L) cost of the paper runs as array operations, one Python iteration per time step.
+Rollouts with the same truth and the same controls so far share one mixture (the belief is a
+function of the start and the controls when everything is noise-free).
 
 A rollout ends when its policy is done, when the candidate's own mode is removed (the executor
 would replan there), when one mode is left, at a collision, or at the horizon.
