@@ -94,6 +94,25 @@ def test_accounts_follow_mode_ids_through_pruning_and_into_the_rollouts():
     assert tr.batch_misses(b, 3) is not None and _tracker(w, "every_scan").batch_misses(b, 3) is None
 
 
+def test_taking_mixtures_copies_their_accounts_renumbered():
+    """MissLedger.take (the rollouts' shared mixtures splitting): mixture idx[t]'s accounts
+    become mixture t's, a mixture taken twice is copied, the keys stay sorted."""
+    rng = np.random.default_rng(3)
+    M, L, B = 4, 7, 5
+    keys = np.unique(rng.integers(0, B * M * L, 60))
+    led = MissLedger.of_pairs(keys, rng.random(len(keys)), rng.random((len(keys), 2)))
+    idx = np.array([3, 0, 3, 4, 1])
+    out = led.take(idx, M, L)
+    assert np.all(np.diff(out.keys) > 0)
+    for t, b in enumerate(idx):
+        src = (led.keys // (M * L)) == b
+        dst = (out.keys // (M * L)) == t
+        np.testing.assert_array_equal(out.keys[dst] - t * M * L, led.keys[src] - b * M * L)
+        np.testing.assert_array_equal(out.pd[dst], led.pd[src])
+        np.testing.assert_array_equal(out.z[dst], led.z[src])
+    assert len(MissLedger.empty().take(idx, M, L)) == 0 and len(led.take(np.zeros(0, int), M, L)) == 0
+
+
 @pytest.mark.parametrize("kappa0, c", [(0.4, 0.95), (-1.0, 0.9), (2.5, 0.6), (0.0, 1.0)])
 def test_conditioning_on_a_miss_matches_the_exact_moments(kappa0, c):
     # the miss's mixture (1 - c) N + c Phi(-g / e) N, moment-matched in closed form, against
