@@ -563,3 +563,24 @@ def test_the_compiled_controller_equals_the_numpy_one_off_the_path_and_at_any_pr
         (ua, pa, da), (ub, pb, db) = compiled.control(est, ps, prog, rows=rows), plain.control(est, ps, prog, rows=rows)
         assert ua.tobytes() == ub.tobytes() and pa.tobytes() == pb.tobytes(), trial
         np.testing.assert_array_equal(da, db)
+
+
+def test_the_compiled_occupancy_distance_equals_the_numpy_one(building, monkeypatch):
+    """OccupancyGrid.signed_distance, compiled and in numpy: the same distances to the bit, for
+    points in free cells, in occupied ones, on cell edges and outside the map, and a map whose
+    origin is rotated."""
+    import m3p.world.occupancy as occupancy
+
+    grid = building.occupancy
+    rotated = occupancy.OccupancyGrid(grid.occupied, grid.resolution, (1.0, -2.0, 0.4))
+    rng = np.random.default_rng(12)
+    for g in (grid, rotated):
+        e = g.extent()
+        pts = np.column_stack([rng.uniform(e[0] - 0.5, e[2] + 0.5, 20000), rng.uniform(e[1] - 0.5, e[3] + 0.5, 20000)])
+        pts[:500] = np.round(pts[:500] / g.resolution) * g.resolution
+        monkeypatch.setattr(occupancy, "jit_available", lambda: True)
+        a = g.signed_distance(pts)
+        monkeypatch.setattr(occupancy, "jit_available", lambda: False)
+        b = g.signed_distance(pts)
+        assert (a > 0).mean() > 0.3 and (a < 0).any()  # free and not free both met
+        np.testing.assert_array_equal(a, b)

@@ -22,6 +22,7 @@ import yaml
 from scipy import ndimage
 
 from ..errors import WorldError
+from ..jit import available as jit_available, njit
 from .files import read_text_file
 
 MAP_KEYS = {"image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh", "mode"}
@@ -74,6 +75,9 @@ class OccupancyGrid:
         is the nearest of the point's cell or of one of its 8 neighbours (always, but for
         ties within a fraction of a cell)."""
         cr = self.to_cells(points)
+        if jit_available():  # the same operations, one loop (numpy's is about 90 calls a batch)
+            return _signed_distance_kernel(np.ascontiguousarray(cr), self.occupied, self._nearest[0],
+                                           self._nearest[1], float(self.resolution))
         H, W = self.shape
         col, row = np.floor(cr[:, 0]).astype(np.int64), np.floor(cr[:, 1]).astype(np.int64)
         inside = (col >= 0) & (col < W) & (row >= 0) & (row < H)
@@ -114,6 +118,30 @@ class OccupancyGrid:
     def content_bytes(self) -> bytes:
         return (np.packbits(self.occupied).tobytes() + repr((self.shape, self.resolution,
                                                              tuple(map(float, self.origin)))).encode())
+
+
+@njit
+def _signed_distance_kernel(cr, occupied, near_r, near_c, res):
+    """:meth:`OccupancyGrid.signed_distance` from cell coordinates ``cr`` (N, 2), point by point."""
+    H, W = occupied.shape
+    out = np.empty(cr.shape[0])
+    for i in range(cr.shape[0]):
+        x, y = cr[i, 0], cr[i, 1]
+        col, row = int(math.floor(x)), int(math.floor(y))
+        if col < 0 or col >= W or row < 0 or row >= H or occupied[row, col]:
+            out[i] = -0.5 * res
+            continue
+        best = np.inf
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                r = min(max(row + dr, -1), H) + 1  # into the padded arrays
+                c = min(max(col + dc, -1), W) + 1
+                nr, nc = near_r[r, c], near_c[r, c]
+                gx = max(max(nc - x, 0.0), x - (nc + 1))
+                gy = max(max(nr - y, 0.0), y - (nr + 1))
+                best = min(best, math.hypot(gx, gy))
+        out[i] = best * res
+    return out
 
 
 def load_map(path: Path, label: str) -> OccupancyGrid:
