@@ -584,3 +584,23 @@ def test_the_compiled_occupancy_distance_equals_the_numpy_one(building, monkeypa
         b = g.signed_distance(pts)
         assert (a > 0).mean() > 0.3 and (a < 0).any()  # free and not free both met
         np.testing.assert_array_equal(a, b)
+
+
+def test_the_compiled_prediction_equals_the_numpy_one():
+    """UnicycleModel.predict compiled and in numpy: the same poses and covariances to the bit,
+    signed zeros included, for any controls (zero, -0.0, both signs) and headings (+-pi)."""
+    from m3p.models import UnicycleModel
+
+    m = UnicycleModel(load_world("maze").motion)
+    rng = np.random.default_rng(21)
+    N = 20000
+    x = np.column_stack([rng.uniform(-5, 5, N), rng.uniform(-5, 5, N), rng.uniform(-4, 4, N)])
+    A = rng.normal(0, 0.1, (N, 3, 3))
+    P = A @ A.transpose(0, 2, 1)
+    u = np.column_stack([rng.uniform(-0.6, 0.6, N), rng.uniform(-0.8, 0.8, N)])
+    u[:500], u[500:1000, 0] = 0.0, -0.0
+    x[1000:1100, 2], x[1100:1200, 2] = np.pi, -np.pi
+    for dt in (None, 0.37):
+        for a, b in zip(m.predict(x, P, u, dt, compiled=False), m.predict(x, P, u, dt, compiled=True)):
+            np.testing.assert_array_equal(a, b)
+            np.testing.assert_array_equal(np.signbit(a), np.signbit(b))

@@ -183,8 +183,11 @@ class MultiHypothesisTracker:
         """EKF predict. u broadcasts against means[..., :2]; dt defaults to the model's."""
         u = np.broadcast_to(np.asarray(u, dtype=float)[..., None, :] if np.ndim(u) == means.ndim - 1 else u,
                             means.shape[:-1] + (2,))
-        covs = self.motion.covariance_step(means, covs, u, dt)  # F P F^T + G Q G^T
-        return self.motion.f(means, u, dt=dt), covs
+        if not self.use_kernel:
+            covs = self.motion.covariance_step(means, covs, u, dt)  # F P F^T + G Q G^T
+            return self.motion.f(means, u, dt=dt), covs
+        m, P = self.motion.predict(means.reshape(-1, 3), covs.reshape(-1, 3, 3), u.reshape(-1, 2), dt, compiled=True)
+        return m.reshape(means.shape), P.reshape(covs.shape)
 
     def step_batch(self, means, covs, log_w, beta, alive, u, det_ids, det_z, temper: float | None = None,
                    dt: float | None = None, misses: MissLedger | None = None, finish: bool = True):

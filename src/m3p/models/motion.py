@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
+import math
+
 from ..config import MotionConfig
-from ..geometry import wrap_angle
+from ..geometry import wrap_angle, wrap_scalar
+from ..jit import njit
 
 
 class UnicycleModel:
@@ -81,6 +84,19 @@ class UnicycleModel:
         out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = out[..., 0, 1], out[..., 0, 2], out[..., 1, 2]
         return out
 
+    def predict(self, x, P, u, dt: float | None = None, compiled: bool = False):
+        """(f(x, u), covariance_step(x, P, u)) for poses x (N, 3), P (N, 3, 3), u (N, 2).
+        ``compiled``: one loop over the poses doing the same operations (where numba is
+        installed), the same numbers to the bit; on the planner's small batches the numpy
+        path's thirty-odd calls cost more than their arithmetic."""
+        dt = self.dt if dt is None else dt
+        if not compiled:
+            return self.f(x, u, dt=dt), self.covariance_step(x, P, u, dt)
+        c = self.cfg
+        return _predict_kernel(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float),
+                               np.ascontiguousarray(u, dtype=float), float(dt), float(c.speed_std),
+                               float(c.speed_std_growth), float(c.turn_rate_std), float(c.turn_rate_std_growth))
+
     def noise_std(self, u):
         """(..., 2) standard deviations of (n_v, n_omega) for controls u."""
         u = np.asarray(u, dtype=float)
@@ -107,3 +123,29 @@ class UnicycleModel:
         u[..., 0] = np.clip(u[..., 0], -self.cfg.max_speed, self.cfg.max_speed)
         u[..., 1] = np.clip(u[..., 1], -self.cfg.max_turn_rate, self.cfg.max_turn_rate)
         return u
+
+
+@njit
+def _predict_kernel(x, P, u, dt, v_std, v_growth, w_std, w_growth):
+    """:meth:`UnicycleModel.predict` pose by pose, numpy's operations in numpy's order."""
+    n = x.shape[0]
+    xo = np.empty((n, 3))
+    Po = np.empty((n, 3, 3))
+    for i in range(n):
+        th, v, om = x[i, 2], u[i, 0], u[i, 1]
+        c, s = math.cos(th), math.sin(th)
+        xo[i, 0] = x[i, 0] + v * dt * c
+        xo[i, 1] = x[i, 1] + v * dt * s
+        xo[i, 2] = wrap_scalar(th + om * dt)
+        f0, f1 = -v * dt * s, v * dt * c
+        a, b = (v_std + v_growth * abs(v)) * dt, (w_std + w_growth * abs(om)) * dt
+        q0, q1 = a * a, b * b
+        p02, p12, p22 = P[i, 0, 2], P[i, 1, 2], P[i, 2, 2]
+        Po[i, 0, 0] = P[i, 0, 0] + 2.0 * f0 * p02 + f0 * f0 * p22 + q0 * c * c
+        Po[i, 1, 1] = P[i, 1, 1] + 2.0 * f1 * p12 + f1 * f1 * p22 + q0 * s * s
+        Po[i, 0, 1] = P[i, 0, 1] + f0 * p12 + f1 * p02 + f0 * f1 * p22 + q0 * c * s
+        Po[i, 0, 2] = p02 + f0 * p22
+        Po[i, 1, 2] = p12 + f1 * p22
+        Po[i, 2, 2] = p22 + q1
+        Po[i, 1, 0], Po[i, 2, 0], Po[i, 2, 1] = Po[i, 0, 1], Po[i, 0, 2], Po[i, 1, 2]
+    return xo, Po
