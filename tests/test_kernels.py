@@ -604,3 +604,22 @@ def test_the_compiled_prediction_equals_the_numpy_one():
         for a, b in zip(m.predict(x, P, u, dt, compiled=False), m.predict(x, P, u, dt, compiled=True)):
             np.testing.assert_array_equal(a, b)
             np.testing.assert_array_equal(np.signbit(a), np.signbit(b))
+
+
+def test_the_compiled_collision_grid_gives_numpys_answers(building, monkeypatch):
+    """World.in_collision with a clearance grid cached, compiled and in numpy: the same answer
+    for every point (by walls, in the open, outside the bounds, for two margins)."""
+    import m3p.world.world as world_module
+
+    for world in _worlds(building):
+        world.clearance_grid(0.02)
+        b = world.bounds
+        rng = np.random.default_rng(17)
+        pts = np.column_stack([rng.uniform(b[0] - 0.3, b[2] + 0.3, 30000), rng.uniform(b[1] - 0.3, b[3] + 0.3, 30000)])
+        for margin in (0.0, 0.05):
+            monkeypatch.setattr(world_module, "jit_available", lambda: True)
+            a = world.in_collision(pts, margin)
+            monkeypatch.setattr(world_module, "jit_available", lambda: False)
+            c = world.in_collision(pts, margin)
+            assert a.any() and not a.all()
+            np.testing.assert_array_equal(a, c)

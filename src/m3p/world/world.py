@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..config import MotionConfig, SensorConfig
 from ..geometry import nearest_segment_distance, point_segment_distance, points_in_polygon, polygon_edges
+from ..jit import available as jit_available, njit
 from .occupancy import OccupancyGrid
 
 
@@ -112,6 +114,13 @@ class World:
         if not cached or len(pts) < 64:
             return self.clearance(pts) < need
         grid, origin, res = self.clearance_grid(min(cached))
+        if jit_available():  # the same decisions in one loop
+            out, unsure = _grid_decide(np.ascontiguousarray(pts), grid, float(origin[0]), float(origin[1]), float(res),
+                                       float(res * np.sqrt(0.5)), float(need))
+            unsure = np.flatnonzero(unsure)
+            if len(unsure):
+                out[unsure] = self.clearance(pts[unsure]) < need
+            return out
         ix = np.floor((pts[:, 0] - origin[0]) / res).astype(np.int64)
         iy = np.floor((pts[:, 1] - origin[1]) / res).astype(np.int64)
         inside = (ix >= 0) & (iy >= 0) & (ix < grid.shape[0]) & (iy < grid.shape[1])
@@ -174,3 +183,23 @@ class World:
             out = np.concatenate([out, p[~self.in_collision(p, margin)]])
         th = rng.uniform(-np.pi, np.pi, n)
         return np.column_stack([out[:n], th])
+
+
+@njit
+def _grid_decide(pts, grid, ox, oy, res, half_diag, need):
+    """World.in_collision's use of the clearance grid, point by point: (surely in collision,
+    not decided by the cell: the exact clearance is needed). Outside the grid: in collision."""
+    n = pts.shape[0]
+    nx, ny = grid.shape
+    out = np.zeros(n, dtype=np.bool_)
+    unsure = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        ix = int(math.floor((pts[i, 0] - ox) / res))
+        iy = int(math.floor((pts[i, 1] - oy) / res))
+        if ix < 0 or iy < 0 or ix >= nx or iy >= ny:
+            out[i] = True
+            continue
+        g = grid[ix, iy]
+        out[i] = g + half_diag < need
+        unsure[i] = not out[i] and g - half_diag < need
+    return out, unsure
