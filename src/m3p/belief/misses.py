@@ -100,7 +100,6 @@ class MissLedger:
         keys = (b * modes_per_copy + np.tile(m, copies)) * L + np.tile(lm, copies)
         return MissLedger.of_pairs(keys, np.tile(self.pd, copies), np.tile(self.z, (copies, 1)))
 
-
     def take(self, idx, modes_per_mixture: int, n_landmarks: int) -> "MissLedger":
         """The accounts of mixtures ``idx`` (flat mode b * modes_per_mixture + m), renumbered
         as mixtures 0..len(idx)-1 in that order; a mixture taken twice is copied."""

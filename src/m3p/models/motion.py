@@ -7,13 +7,13 @@ n_omega ~ N(0, (turn_rate_std + turn_rate_std_growth |omega|)^2).
 
 from __future__ import annotations
 
-import numpy as np
-
 import math
+
+import numpy as np
 
 from ..config import MotionConfig
 from ..geometry import wrap_angle, wrap_scalar
-from ..jit import njit
+from ..jit import available as jit_available, njit
 
 
 class UnicycleModel:
@@ -87,10 +87,10 @@ class UnicycleModel:
     def predict(self, x, P, u, dt: float | None = None, compiled: bool = False):
         """(f(x, u), covariance_step(x, P, u)) for poses x (N, 3), P (N, 3, 3), u (N, 2).
         ``compiled``: one loop over the poses doing the same operations (where numba is
-        installed), the same numbers to the bit; on the planner's small batches the numpy
-        path's thirty-odd calls cost more than their arithmetic."""
+        installed; else numpy), the same numbers to the bit; on the planner's small batches the
+        numpy path's thirty-odd calls cost more than their arithmetic."""
         dt = self.dt if dt is None else dt
-        if not compiled:
+        if not (compiled and jit_available()):
             return self.f(x, u, dt=dt), self.covariance_step(x, P, u, dt)
         c = self.cfg
         return _predict_kernel(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float),

@@ -100,8 +100,8 @@ class _Confusion:
         M = len(belief)
         self.belief, self.mode_of, self.R = belief, mode_of, M - 1
         w = belief.weights
-        heavy = np.argsort(-w, kind="stable")
-        self.others = np.array([heavy[heavy != i] for i in range(M)], dtype=np.int64).reshape(M, M - 1)
+        heavy = np.argsort(-w, kind="stable")  # row i: every mode but i, heaviest first
+        self.others = np.broadcast_to(heavy, (M, M))[heavy[None, :] != np.arange(M)[:, None]].reshape(M, M - 1)
         self.rel = se2_between(belief.means[mode_of], poses)  # (G, 3) motion in the mode's frame
         self.id_values, self.world, self.sensor = id_values, world, sensor
         self.sure, self.may = _views(sensor, poses, id_values)  # sorted keys pose * I + id column

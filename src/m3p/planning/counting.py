@@ -101,10 +101,7 @@ def _signatures(sensor, poses, keys):
     """(N,) a hash of the multiset of ids each pose sees (0 for none)."""
     n, l = sensor.visible_pairs(poses)
     out = np.zeros(len(poses), dtype=np.uint64)
-    if len(n):  # one wrapping uint64 sum per pose's run of pairs (a multiset hash)
-        if (n[1:] < n[:-1]).any():
-            order = np.argsort(n, kind="stable")
-            n, l = n[order], l[order]
+    if len(n):  # the pairs come ordered by pose: one wrapping uint64 sum per run (a multiset hash)
         start = np.flatnonzero(np.concatenate([[True], n[1:] != n[:-1]]))
         out[n[start]] = np.add.reduceat(keys[l], start)
     return out

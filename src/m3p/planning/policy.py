@@ -47,13 +47,13 @@ class PathSet:
 def drive_alongside(controller, motion, x_own, x, paths, progress, a):
     """One noise-free step of candidates ``a``: each one's own mode x_own (C, 3) follows its
     path by the controller, and every pose of x (C, K, 3) makes the same motion from where it
-    is (the counting estimate's and the collision pricing's rollouts). Updates x_own, x and
-    progress in place; returns (x[a] after the step, done (len(a),), the controls (len(a), 2))."""
+    is (the collision pricing's rollouts). Updates x_own, x and progress in place; returns
+    (x[a] after the step, done (len(a),))."""
     u, progress[a], done = controller.control(x_own[a], paths, progress[a], rows=a)
     x_own[a] = motion.f(x_own[a], u)
     xa = motion.f(x[a], u[:, None, :])
     x[a] = xa
-    return xa, done, u
+    return xa, done
 
 
 class Controller:

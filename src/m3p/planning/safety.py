@@ -34,7 +34,7 @@ def unplanned_collisions(own_means, means, weights, paths, controller, motion, w
         a = np.flatnonzero(driving)
         if len(a) == 0:
             break
-        xa, done, _ = drive_alongside(controller, motion, x_own, x, paths, progress, a)
+        xa, done = drive_alongside(controller, motion, x_own, x, paths, progress, a)
         hit = world.in_collision(xa.reshape(-1, 3)).reshape(len(a), U) & (hit_at[a] == 0)
         hit_at[a] = np.where(hit, t, hit_at[a])
         driving[a[done]] = False
