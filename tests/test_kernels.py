@@ -1,5 +1,7 @@
 """Compiled kernels (numba) and the numpy paths they replace give the same answers, bit for bit,
-so that installing numba changes the speed of an episode and nothing else; the two exceptions,
+so that the compiled path changes the speed of an episode and nothing else, on any CPU (the numpy
+paths take exp, log, log1p and arctan2 from m3p.libm, the C library's, as the kernels do; numpy's
+own differ in the last bit on CPUs with AVX-512); the two exceptions,
 the tracker's measurement update (another solver, equal to round-off) and the planner's goal
 search (A*, the same distances; where shortest paths tie it may keep another), are tested for
 what they keep."""
@@ -529,6 +531,42 @@ def _drive_both(world, rng, n_paths=12, steps=400):
         b = plain.control(x, ps, prog, rows=rows)
         yield a, b
         x, prog = motion.f(x, b[0]), b[1]
+
+
+def test_libm_gives_the_c_librarys_functions_to_the_bit():
+    # m3p.libm against the scalar functions the kernels call, on arguments where numpy's SIMD
+    # versions differ from them (a few in a hundred on CPUs with AVX-512), the edges of their
+    # domains and numpy's shapes; errors are numpy's warnings, as numpy's own functions give
+    import math
+    import warnings
+
+    from m3p import libm
+
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(-30.0, 30.0, 5000), rng.normal(0.0, 1.0, 5000)
+    p = np.concatenate([rng.uniform(0.0, 1.0, 5000), [0.0, 1e-300, 1.0, np.inf]])
+    cases = [(libm.exp, math.exp, (x,)), (libm.log, math.log, (p,)), (libm.log1p, math.log1p, (-p[:-1],)),
+             (libm.arctan2, math.atan2, (y, x))]
+    for ours, theirs, args in cases:
+        with np.errstate(divide="ignore"):
+            got = ours(*args)
+        want = np.array([_c_value(theirs, *a) for a in zip(*args)])
+        assert got.dtype == np.float64 and got.tobytes() == want.tobytes(), ours.__name__
+    assert libm.arctan2(np.ones((2, 3)), np.ones(3)).shape == (2, 3) and libm.log(np.zeros((0, 4))).shape == (0, 4)
+    with np.errstate(invalid="ignore"):
+        assert np.isnan(libm.log(np.array([-1.0]))).all()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(RuntimeWarning, match="divide by zero"):
+            libm.log(np.array([0.0]))
+
+
+def _c_value(fn, *a):
+    """fn(*a), with the C library's answer where Python's math raises (log(0) is -inf)."""
+    try:
+        return fn(*a)
+    except (ValueError, OverflowError):
+        return -np.inf if a[0] == 0.0 or a[0] == -1.0 else np.inf
 
 
 def test_the_compiled_controller_gives_the_numpy_controls_to_the_bit(building):

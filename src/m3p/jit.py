@@ -29,6 +29,14 @@ def njit(fn=None, **kw):
     return _numba.njit(cache=True, **kw)(fn)
 
 
+def ufunc(signature: str):
+    """``numba.vectorize([signature], cache=True)``: a numpy ufunc compiled from a scalar
+    function; without numba, None (the caller keeps numpy's own)."""
+    if _numba is None:
+        return lambda fn: None
+    return lambda fn: _numba.vectorize([signature], cache=True)(fn).ufunc  # the plain ufunc: numpy's call cost
+
+
 THREAD_BLOCK = 2048  # items: a batch smaller than two of these runs in the calling thread
 _pool = None
 _threads = None  # set_threads' choice, or what threads() read first

@@ -17,6 +17,7 @@ from scipy.stats import chi2
 
 from ..config import TrackerConfig
 from ..geometry import wrap_angle
+from .. import libm
 from ..jit import available as jit_available
 from ..models.sensor import Detections, innovation
 from .contact import condition_on_contact
@@ -26,7 +27,7 @@ from .misses import MissLedger, id_to_position_map
 from .visibility import condition_on_misses, pose_margins
 from .mixture import GaussianMixtureBelief, merge_modes
 
-LOG_2PI = np.log(2.0 * np.pi)
+LOG_2PI = libm.log(2.0 * np.pi)
 # visibility_model "pose": landmarks up to this far beyond the range limit are predicted (their
 # range margin's std is the mode's position std, a few cm at most once it has seen anything)
 POSE_RANGE_REACH = 0.1  # m
@@ -53,7 +54,7 @@ class MultiHypothesisTracker:
         self.cfg = cfg
         self.gate = float(chi2.ppf(cfg.gate_prob, df=2))
         sc = sensor.cfg
-        self.log_clutter = np.log(cfg.clutter_rate / (sc.max_range * 2.0 * sc.half_fov))
+        self.log_clutter = libm.log(cfg.clutter_rate / (sc.max_range * 2.0 * sc.half_fov))
         self.map_ids = np.unique(sensor.lm_ids)
         self.n_landmarks = max(1, len(sensor.lm_ids))
         # per (mode, landmark) accounts of evidence already charged (m3p.belief.misses): of
@@ -156,7 +157,7 @@ class MultiHypothesisTracker:
         if len(belief) == 0:
             return belief
         predicts = self.bump_foreseen(belief, u, world, dt) if foreseen is None else foreseen
-        lw = belief.log_weights + np.where(predicts, 0.0, np.log(self.cfg.bump_free_likelihood))
+        lw = belief.log_weights + np.where(predicts, 0.0, libm.log(self.cfg.bump_free_likelihood))
         means, covs = belief.means, belief.covs
         k = np.flatnonzero(predicts)
         if len(k):  # the modes that foresaw it learn where the wall is (m3p.belief.contact)
@@ -254,7 +255,7 @@ class MultiHypothesisTracker:
         if cfg.weight_model == "detection":
             matched = np.zeros(len(pf), dtype=bool)
             matched[k_idx] = True
-            log_miss = np.log1p(-np.minimum(pd, 1 - 1e-12))
+            log_miss = libm.log1p(-np.minimum(pd, 1 - 1e-12))
             if cfg.miss_charge == "conditioned":  # the modes conditioned on what they missed
                 fm, fP, log_miss = condition_on_misses(fm, fP, pf, ~matched, mg, log_miss, kernel=self.use_kernel)
                 means, covs = fm.reshape(B, M, 3), fP.reshape(B, M, 3, 3)
@@ -263,11 +264,11 @@ class MultiHypothesisTracker:
             ll_pair = np.where(matched, 0.0, log_miss)
             lN = -0.5 * d2[k_idx, d_idx] - LOG_2PI - 0.5 * logdetS[k_idx]
             # a matched detection is explained by the landmark or, if likelier, by clutter
-            log_hit = np.log(np.maximum(pd[k_idx], 1e-300))
+            log_hit = libm.log(np.maximum(pd[k_idx], 1e-300))
             if cfg.hit_charge == "new_information":
                 log_hit, aux_misses = self._charge_sightings(misses, pf[k_idx], pl[k_idx], pd[k_idx])
             ll_pair[k_idx] = np.maximum(log_hit + lN,
-                                        np.log1p(-pd[k_idx]) + self.log_clutter)
+                                        libm.log1p(-pd[k_idx]) + self.log_clutter)
             ll = np.bincount(pf, weights=ll_pair, minlength=B * M).reshape(B, M).astype(float)
             ll += (n_det_m - n_match) * self.log_clutter
         else:  # the paper's Eq. 4-5 on matched pairs (distance with R, as Eq. 5 writes it)
@@ -342,7 +343,7 @@ class MultiHypothesisTracker:
         nu = innovation(det_z[pb], zhat[:, None, :])  # (P, D, 2)
         n0, n1 = nu[..., 0], nu[..., 1]
         d2 = (sc[:, None] * n0 * n0 - 2.0 * sb[:, None] * n0 * n1 + sa[:, None] * n1 * n1) / detS[:, None]
-        logdetS = np.log(detS)
+        logdetS = libm.log(detS)
         return d2, logdetS, self._gated(same, d2, logdetS, pd)
 
     def _gated(self, same, d2, logdetS, pd):
@@ -353,7 +354,7 @@ class MultiHypothesisTracker:
             return same & (d2 <= self.gate)
         lN = -0.5 * d2 - LOG_2PI - 0.5 * logdetS[:, None]
         pdc = np.minimum(pd, 1 - 1e-12)[:, None]
-        return same & (np.log(np.maximum(pdc, 1e-300)) + lN >= np.log1p(-pdc) + self.log_clutter)
+        return same & (libm.log(np.maximum(pdc, 1e-300)) + lN >= libm.log1p(-pdc) + self.log_clutter)
 
     def _charge_new_information(self, misses, pf, pl, pd, zhat, S, matched, log_miss):
         """Per predicted pair: what its miss adds to the mode's account for that landmark
@@ -366,7 +367,7 @@ class MultiHypothesisTracker:
         d2 = (sc * d[:, 0] ** 2 - 2 * sb * d[:, 0] * d[:, 1] + sa * d[:, 1] ** 2) / (sa * sc - sb * sb)
         same_view = found & (d2 <= self.cfg.miss_new_view)
         charged = np.where(same_view, charged, 0.0)  # a new view: its miss is new evidence
-        log_new = np.minimum(0.0, log_miss - np.log1p(-np.minimum(charged, 1 - 1e-12)))
+        log_new = np.minimum(0.0, log_miss - libm.log1p(-np.minimum(charged, 1 - 1e-12)))
         stay = ~matched  # a detection closes the account; so does leaving the view (no pair)
         z_keep = np.where(same_view[:, None], z_at, zhat)
         return log_new, MissLedger.of_pairs(keys[stay], np.maximum(charged, pd)[stay], z_keep[stay])
@@ -381,9 +382,9 @@ class MultiHypothesisTracker:
         found, charged, _ = (accounts or MissLedger.empty()).lookup(keys)
         v = np.clip(pd / p_det, 1e-300, 1.0)
         v_min = np.where(found, np.minimum(v, charged), v)
-        log_new = np.log(v_min) - np.where(found, np.log(np.maximum(charged, 1e-300)), 0.0)
+        log_new = libm.log(v_min) - np.where(found, libm.log(np.maximum(charged, 1e-300)), 0.0)
         # no observation is kept (z of width 0): a dense prior's first scans open millions
-        return np.log(p_det) + log_new, MissLedger.of_pairs(keys, v_min, np.zeros((len(keys), 0)))
+        return libm.log(p_det) + log_new, MissLedger.of_pairs(keys, v_min, np.zeros((len(keys), 0)))
 
     def _normalise_and_prune(self, log_w, alive):
         log_w = _log_normalised(log_w)
@@ -396,7 +397,7 @@ class MultiHypothesisTracker:
         as fewer than 1 / delta_w modes were left, pruned at once every mode a little under
         the mean of a wide belief (rooms 8 x 8 seed 6: 90 modes to 56 on one empty scan, the
         truth's among them, at 0.34 of the heaviest)."""
-        return log_w > np.log(self.cfg.delta_w) + log_w.max(axis=1, keepdims=True)
+        return log_w > libm.log(self.cfg.delta_w) + log_w.max(axis=1, keepdims=True)
 
     def _assign(self, pf, gated, d2, D):
         """Optimal one-to-one association per mode. Costs are block-diagonal by id, so where
@@ -485,7 +486,7 @@ def _log_normalised(log_w):
     m = log_w.max(axis=1, keepdims=True)
     m = np.where(np.isfinite(m), m, 0.0)
     with np.errstate(divide="ignore"):
-        return log_w - (m + np.log(np.exp(log_w - m).sum(axis=1, keepdims=True)))
+        return log_w - (m + libm.log(libm.exp(log_w - m).sum(axis=1, keepdims=True)))
 
 
 def _sandwich_2x3(H, P):

@@ -40,13 +40,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import log_ndtr, ndtr
 
+from .. import libm
 from ..geometry import wrap_angle
 from . import margins_kernel
 
 # a miss less likely than this to have been a detection does not move the mode (it costs under
 # 0.02 nats and would move it by a small part of its std)
 MIN_PD = 0.02
-LOG_SQRT_2PI = 0.5 * np.log(2.0 * np.pi)
+LOG_SQRT_2PI = 0.5 * libm.log(2.0 * np.pi)
 NO_EDGE = 1e6  # the margin of an edge that cannot limit a pair (no linear occlusion edge)
 
 
@@ -130,7 +131,7 @@ def condition_on_misses(fm, fP, pf, missed, mg: Margins, log_miss, kernel: bool 
     lm = np.argmin(mg.kappa[sel], axis=1)
     J, m0, e2 = mg.gradient(sel, lm), mg.m[sel, lm], mg.e2[lm]
     k_all = mg.kappa[sel]  # c: every factor of pd but the limiting edge's
-    log_c = (np.log(np.maximum(mg.other[sel], 1e-300)) + log_ndtr(k_all).sum(axis=1)
+    log_c = (libm.log(np.maximum(mg.other[sel], 1e-300)) + log_ndtr(k_all).sum(axis=1)
              - log_ndtr(k_all[np.arange(len(sel)), lm]))
     f = pf[sel]
     _, start, counts = np.unique(f, return_index=True, return_counts=True)
@@ -156,9 +157,9 @@ def _condition(mu, P, mu0, J, m0, e2, log_c):
     s = np.sqrt(np.maximum(np.einsum("na,na->n", J, PJ) + e2, 1e-24))
     kappa = m / s
     log_out = log_ndtr(-kappa)  # log P(out of view)
-    lam = np.exp(-0.5 * kappa * kappa - LOG_SQRT_2PI - log_out)  # phi(kappa) / Phi(-kappa)
-    log_z = np.log1p(-np.minimum(np.exp(log_c) * ndtr(kappa), 1 - 1e-12))
-    w1 = np.exp(log_c + log_out - log_z)  # the "out of view" share of the mixture
+    lam = libm.exp(-0.5 * kappa * kappa - LOG_SQRT_2PI - log_out)  # phi(kappa) / Phi(-kappa)
+    log_z = libm.log1p(-np.minimum(libm.exp(log_c) * ndtr(kappa), 1 - 1e-12))
+    w1 = libm.exp(log_c + log_out - log_z)  # the "out of view" share of the mixture
     delta = -PJ * (lam / s)[:, None]  # the mean of N_out minus mu
     shrink = (w1 * lam * (lam - kappa) / (s * s))[:, None, None]
     mu_new = mu + w1[:, None] * delta

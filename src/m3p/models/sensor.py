@@ -15,6 +15,7 @@ import numpy as np
 
 from ..cache import cache_key, load_or_build
 from ..geometry import angle_diff, point_segment_distance, rays_cross, wrap_angle
+from .. import libm
 from ..jit import available as jit_available
 from . import visibility_kernel
 
@@ -152,8 +153,8 @@ class LandmarkSensor:
             ddx = np.maximum(np.maximum(x0 - lx, 0.0), lx - (x0 + w))
             ddy = np.maximum(np.maximum(y0 - ly, 0.0), ly - (y0 + w))
             dmin = np.hypot(ddx, ddy)
-            ref = np.arctan2(y0 + w / 2 - ly, x0 + w / 2 - lx)
-            ang = ref[:, None] + angle_diff(np.arctan2(corners[..., 1] - ly, corners[..., 0] - lx), ref[:, None])
+            ref = libm.arctan2(y0 + w / 2 - ly, x0 + w / 2 - lx)
+            ang = ref[:, None] + angle_diff(libm.arctan2(corners[..., 1] - ly, corners[..., 0] - lx), ref[:, None])
             k = np.floor((ang + np.pi) * (nb / (2 * np.pi))).astype(np.int64)
             lo, hi = k.min(axis=1), k.max(axis=1)
             lo_m = np.mod(lo, nb)
@@ -179,7 +180,7 @@ class LandmarkSensor:
         x = np.asarray(x, dtype=float)
         d = np.asarray(lm_xy, dtype=float) - x[..., :2]
         r = np.hypot(d[..., 0], d[..., 1])
-        b = wrap_angle(np.arctan2(d[..., 1], d[..., 0]) - x[..., 2])
+        b = wrap_angle(libm.arctan2(d[..., 1], d[..., 0]) - x[..., 2])
         return np.stack([r, b], axis=-1)
 
     def dh_dx(self, x, lm_xy):
@@ -277,7 +278,7 @@ class LandmarkSensor:
         for s in range(0, len(poses), chunk):
             p = poses[s:s + chunk]
             n, l, dx, dy, r2 = self._in_range(p, rmax, None if shift is None else shift[s:s + chunk])
-            b = wrap_angle(np.arctan2(dy, dx) - p[n, 2])
+            b = wrap_angle(libm.arctan2(dy, dx) - p[n, 2])
             keep = np.abs(b) <= fov[s + n]
             if self._facing.any():
                 keep &= self._faces(l, dx, dy, r2)
@@ -373,7 +374,7 @@ class LandmarkSensor:
             return self._occluded_exact(p0, lm_idx)
         d = p0 - self.lm_xy[lm_idx]
         dist = np.hypot(d[:, 0], d[:, 1])
-        k = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) * (self.N_BINS / (2 * np.pi))).astype(np.int64)
+        k = ((libm.arctan2(d[:, 1], d[:, 0]) + np.pi) * (self.N_BINS / (2 * np.pi))).astype(np.int64)
         k = np.clip(k, 0, self.N_BINS - 1)
         lo = self._tmin[lm_idx, k]
         hi = self._tmax[lm_idx, k]

@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from ..geometry import TWO_PI, wrap_angle, wrap_scalar
+from .. import libm
 from ..jit import blocks_in_threads, njit
 
 UNSURE = np.float32(1e-6)  # the polar map's band (float32, as the numpy path computes it)
@@ -176,9 +177,9 @@ def visible_pairs(poses, rmax: float, fov, shift, use_pvs, cell, pvs, lm_xy, fac
     n, l, r, dx, dy, c = (np.concatenate([q[k] for q in parts]) for k in range(6)) if len(parts) > 1 else parts[0]
     if not bearings:
         return n, l, None, c
-    # the bearings again with numpy's arctan2, whose last bit can differ from the compiled one:
-    # the same bearings as the numpy path, so that replacing it changes no episode
-    b = wrap_angle(np.arctan2(dy, dx) - poses[n, 2])
+    # the bearings from the kept pairs' offsets, as the numpy path computes them (m3p.libm's
+    # arctan2: the C library's, the kernel's own)
+    b = wrap_angle(libm.arctan2(dy, dx) - poses[n, 2])
     return n, l, np.stack([r, b], axis=-1), c
 
 

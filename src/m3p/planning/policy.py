@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import angle_diff
+from .. import libm
 from ..jit import available as jit_available
 from .controller_kernel import control_rows
 
@@ -136,7 +137,7 @@ class Controller:
         la = paths.pts[r, j] + f[:, None] * (paths.pts[r, j + 1] - paths.pts[r, j])
         to_la = la - est[:, :2]
         d = np.hypot(to_la[:, 0], to_la[:, 1])
-        e = angle_diff(np.arctan2(to_la[:, 1], to_la[:, 0]), est[:, 2])
+        e = angle_diff(libm.arctan2(to_la[:, 1], to_la[:, 0]), est[:, 2])
         e = np.where(d < 1e-6, 0.0, e)
         return e, np.maximum(d, 1e-6)
 
