@@ -473,6 +473,7 @@ def test_the_tracker_step_split_over_threads_gives_one_calls_step_to_the_bit(bui
     # the pair kernels in blocks on threads; the misses' blocks cut at whole modes (a mode's misses
     # are conditioned one after another, so a block edge inside a mode would change its result)
     import m3p.jit as jit
+    from m3p.belief import step_kernel
     from m3p.belief.tracker import MultiHypothesisTracker
     from m3p.config import TrackerConfig
     from m3p.models import UnicycleModel
@@ -489,6 +490,7 @@ def test_the_tracker_step_split_over_threads_gives_one_calls_step_to_the_bit(bui
             ids[b, :len(s.ids)], z[b, :len(s.ids)] = s.ids, s.z
         args = (means, covs, np.full((B, M), -np.log(M)), np.zeros((B, M)), np.ones((B, M), dtype=bool),
                 rng.uniform([0.0, -0.5], [0.4, 0.5], (B, 2)), ids, z)
+        monkeypatch.setattr(step_kernel, "FUSED_MAX_MODES", 0)  # the kernels' own threads, not the fused step
         monkeypatch.setattr(jit, "THREAD_BLOCK", 10**9)
         one = tr.step_batch(*args)
         monkeypatch.setattr(jit, "THREAD_BLOCK", 100)
@@ -499,6 +501,73 @@ def test_the_tracker_step_split_over_threads_gives_one_calls_step_to_the_bit(bui
             np.testing.assert_array_equal(a, b)
         for key in ("n_pred", "n_match", "unexplained"):
             np.testing.assert_array_equal(one[5][key], split[5][key])
+
+
+def _scan_batch(tr, truth, rng, false_positive_rate=0.3):
+    """The true sensor's scans of each truth as step_batch's padded (ids (B, D), z (B, D, 2))."""
+    scans = [tr.sensor.sample(t, rng=rng, false_positive_rate=false_positive_rate) for t in truth]
+    D = max(1, max(len(s.ids) for s in scans))
+    ids, z = np.full((len(truth), D), -1), np.zeros((len(truth), D, 2))
+    for b, s in enumerate(scans):
+        ids[b, :len(s.ids)], z[b, :len(s.ids)] = s.ids, s.z
+    return ids, z
+
+
+def _assert_same_step(a, b):
+    for x, y in zip(a[:5], b[:5]):
+        assert x.dtype == y.dtype
+        np.testing.assert_array_equal(x, y)
+    for key in ("n_pred", "n_match", "inconsistent", "max_loglik", "unexplained"):
+        assert a[5][key].dtype == b[5][key].dtype, key
+        np.testing.assert_array_equal(a[5][key], b[5][key])
+    for f in ("keys", "pd"):
+        np.testing.assert_array_equal(getattr(a[5]["misses"], f), getattr(b[5]["misses"], f))
+
+
+def test_the_fused_tracker_step_gives_the_kernels_step_to_the_bit(building, monkeypatch):
+    # m3p.belief.step_kernel against step_batch's chain of kernels: the same numbers to the bit,
+    # over dead modes, weights, divergence times, the accounts of earlier detections, false
+    # detections, both finishes and tempers; a scan with two detections of one id in one view
+    # (the assignment's conflict) goes to the chain and gives the same
+    from m3p.belief import step_kernel
+    from m3p.belief.tracker import MultiHypothesisTracker
+    from m3p.config import TrackerConfig
+    from m3p.models import UnicycleModel
+
+    fused = []
+    real_step = step_kernel.step
+    monkeypatch.setattr(step_kernel, "step", lambda *a: fused.append(real_step(*a)) or fused[-1])
+    for world in _worlds(building):
+        rng = np.random.default_rng(11)
+        tr = MultiHypothesisTracker(UnicycleModel(world.motion), LandmarkSensor(world), TrackerConfig())
+        truth, means, covs = _mixtures(world, rng, B=8, M=30)
+        B, M = means.shape[:2]
+        alive = rng.random((B, M)) < 0.8
+        log_w = np.where(alive, rng.normal(0.0, 1.0, (B, M)), -np.inf)
+        beta = np.where(rng.random((B, M)) < 0.5, rng.uniform(0.0, 2.0, (B, M)), 0.0)
+        u = rng.uniform([0.0, -0.5], [0.4, 0.5], (B, 2))
+        misses = None
+        for scan in range(3):  # the accounts of one scan's detections carried into the next
+            ids, z = _scan_batch(tr, truth, rng)
+            if scan == 2:  # a repeated detection: two of one id in one mixture's view
+                b, d = np.argwhere(ids >= 0)[0]
+                extra = np.full((B, 1), -1)
+                extra[b] = ids[b, d]
+                ids, z = np.concatenate([ids, extra], 1), np.concatenate([z, z[:, d:d + 1]], 1)
+            for finish, temper in ((True, None), (False, 0.7)):
+                args = (means, covs, log_w, beta, alive, u, ids, z)
+                kw = dict(misses=misses, finish=finish, temper=temper)
+                monkeypatch.setattr(step_kernel, "FUSED_MAX_MODES", 0)
+                chain = tr.step_batch(*args, **kw)
+                monkeypatch.setattr(step_kernel, "FUSED_MAX_MODES", 10**9)
+                n = len(fused)
+                one = tr.step_batch(*args, **kw)
+                assert len(fused) == n + 1 and (scan < 2 or fused[-1] is None)
+                _assert_same_step(one, chain)
+            means, covs, log_w, beta, alive, aux = chain
+            misses = aux["misses"]
+            assert chain[5]["n_match"].sum() > 10 and len(misses) > 10  # detections, and their accounts
+    assert sum(f is not None for f in fused) >= 8  # most steps fused (random clutter can repeat an id)
 
 
 def _drive_both(world, rng, n_paths=12, steps=400):

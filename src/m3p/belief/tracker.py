@@ -21,10 +21,10 @@ from .. import libm
 from ..jit import available as jit_available
 from ..models.sensor import Detections, innovation
 from .contact import condition_on_contact
-from . import pairs_kernel
+from . import pairs_kernel, step_kernel
 from .ekf_kernel import iekf_update
 from .misses import MissLedger, id_to_position_map
-from .visibility import condition_on_misses, pose_margins
+from .visibility import MIN_PD, NO_EDGE, condition_on_misses, pose_margins
 from .mixture import GaussianMixtureBelief, merge_modes
 
 LOG_2PI = libm.log(2.0 * np.pi)
@@ -62,6 +62,7 @@ class MultiHypothesisTracker:
         self.keeps_accounts = (cfg.weight_model == "detection"
                                and "new_information" in (cfg.miss_charge, cfg.hit_charge))
         self.use_kernel = jit_available()  # the compiled measurement update (m3p.belief.ekf_kernel)
+        self._fused = None  # the fused step's constants (m3p.belief.step_kernel), gathered at its first use
 
     # --------------------------------------------------------------- single belief
     def step(self, belief: GaussianMixtureBelief, u, det: Detections, merge: bool = True,
@@ -203,6 +204,12 @@ class MultiHypothesisTracker:
         cfg = self.cfg
         B, M = log_w.shape
         dt = self.motion.dt if dt is None else dt
+        temper = cfg.likelihood_temper if temper is None else temper
+        if self._fuses(alive):
+            out = step_kernel.step(self._fused, means, covs, log_w, beta, alive, u, det_ids, det_z, temper, dt,
+                                   misses, finish)
+            if out is not None:
+                return out
         means, covs = self.predict(means, covs, u, dt)
         beta = beta.copy()
         log_w = log_w.copy()
@@ -287,7 +294,7 @@ class MultiHypothesisTracker:
         unmatched_pd = np.where(pd >= cfg.sure_miss_pd, pd, 0.0)
         unmatched_pd[k_idx] = 0.0
         n_det_in_map = ((det_ids >= 0) & np.isin(det_ids, self.map_ids)).sum(axis=1)  # (B,)
-        unexplained = (np.bincount(pf, weights=unmatched_pd, minlength=B * M).reshape(B, M)
+        unexplained = (np.bincount(pf, weights=unmatched_pd, minlength=B * M).reshape(B, M).astype(float)
                        + np.maximum(n_det_in_map[:, None] - n_match, 0))
 
         # ---- Alg. 3: divergence time beta and the negative-information factor gamma
@@ -297,7 +304,6 @@ class MultiHypothesisTracker:
         if cfg.weight_model == "paper":
             ll = ll - np.where(diverged, alpha * beta * cfg.kappa, 0.0)
 
-        temper = cfg.likelihood_temper if temper is None else temper
         ll = np.where(alive, temper * ll, -np.inf)
         max_ll = ll.max(axis=1)
         best_matches = np.where(alive, n_match, 0).max(axis=1)
@@ -317,6 +323,16 @@ class MultiHypothesisTracker:
         aux = {"n_pred": n_pred, "n_match": n_match, "inconsistent": inconsistent, "max_loglik": max_ll,
                "unexplained": unexplained, "misses": aux_misses}
         return means, covs, log_w, beta, alive, aux
+
+    def _fuses(self, alive) -> bool:
+        """Whether this batch takes the fused step (:mod:`m3p.belief.step_kernel`): compiled, the
+        default evidence model, fewer live modes than its threshold (the same numbers as the
+        path below, without its per-call overhead)."""
+        if not (self.use_kernel and step_kernel.supports(self.cfg)) or alive.sum() >= step_kernel.FUSED_MAX_MODES:
+            return False
+        if self._fused is None:
+            self._fused = step_kernel.constants(self, MIN_PD, NO_EDGE, POSE_RANGE_REACH, LOG_2PI)
+        return True
 
     def _pair_gaussians(self, fm, fP, pf, pl, zhat):
         """Per predicted pair: H (P, 2, 3), R (P, 2, 2) and H P H^T (P, 2, 2), compiled
