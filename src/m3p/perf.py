@@ -6,8 +6,8 @@ replan_rooms64_s and replan_144_modes_s <= 2, init_rooms64_s <= 10, init_maze_s 
 graph_build_10000_s <= 3, episode_maze_wall_over_sim <= 1.0. The agent's cycle on a
 robot: agent_step_track_s (tracking 8 modes, no replan) and agent_step_replan_s (a cycle that
 replans; agent_step_replan_max_s the worst seen), from the paper's 8-mode belief in the maze.
-Building scale, once each: init_rooms64_s, replan_rooms64_s (rooms 8 x 8) and
-replan_144_modes_s (rooms 12 x 12, a mode in every room). Static precomputations
+Building scale: init_rooms64_s once, replan_rooms64_s (rooms 8 x 8) and replan_144_modes_s
+(rooms 12 x 12, a mode in every room) the median over repeats of a fresh planner's first replan. Static precomputations
 (the visibility map, the graph) are cached on disk; the graph benchmark builds without the cache.
 """
 
@@ -117,19 +117,28 @@ def run_perf(repeats: int = 3, log=lambda s: None) -> dict:
         ratios.append(ep.summary["wall_s"] / max(ep.summary["sim_time_s"], 1e-9))
     res["episode_maze_wall_over_sim"] = float(np.median(ratios))
     log(f"episode_maze_wall_over_sim {res['episode_maze_wall_over_sim']:.3f}")
-    res.update(_building_scale(log))
+    res.update(_building_scale(log, repeats))
     return res
 
 
-def _building_scale(log) -> dict:
-    """Building scale, once each (minutes, not seconds): rooms --rows 8 --cols 8 (64
-    identical rooms, 10 x 15 m): the initialization from its start pose and the first replan
-    at the belief it leaves; and a replan at 144 live modes (rooms 12 x 12, one mode per room
-    at the same place in it)."""
+def _first_replans(ctx, belief, repeats):
+    """The median planning time of ``repeats`` fresh planners' first replan at ``belief`` (one
+    replan, about a second at building scale, varies by a half between runs), and the last
+    decision."""
+    from .planning.m3p import M3PPlanner
+
+    ds = [M3PPlanner(ctx).plan(belief, rng=np.random.default_rng(2)) for _ in range(repeats)]
+    return float(np.median([d.wall_s for d in ds])), ds[-1]
+
+
+def _building_scale(log, repeats: int = 1) -> dict:
+    """Building scale: rooms --rows 8 --cols 8 (64 identical rooms, 10 x 15 m): the
+    initialization from its start pose (once) and the first replan at the belief it leaves;
+    and a replan at 144 live modes (rooms 12 x 12, one mode per room at the same place in
+    it); each replan the median of ``repeats`` fresh planners."""
     from .agent import make_context
     from .belief import GaussianMixtureBelief
     from .config import Config
-    from .planning.m3p import M3PPlanner
     from .world.generate import rooms_world
     from .world.loader import world_from_dict
 
@@ -141,10 +150,10 @@ def _building_scale(log) -> dict:
     agent, _ = _initialized(w64, cfg, w64.start_pose, context=ctx)
     res["init_rooms64_s"] = time.perf_counter() - t0
     res["init_rooms64_modes"] = len(agent.belief)
-    d = M3PPlanner(ctx).plan(agent.belief, rng=np.random.default_rng(2))
-    res["replan_rooms64_s"], res["replan_rooms64_candidates"] = d.wall_s, len(d.candidates)
+    res["replan_rooms64_s"], d = _first_replans(ctx, agent.belief, repeats)
+    res["replan_rooms64_candidates"] = len(d.candidates)
     log(f"init_rooms64_s {res['init_rooms64_s']:.2f} ({len(agent.belief)} modes), replan_rooms64_s "
-        f"{d.wall_s:.2f} ({len(d.candidates)} candidates{', estimated' if d.estimated else ''})")
+        f"{res['replan_rooms64_s']:.2f} ({len(d.candidates)} candidates{', estimated' if d.estimated else ''})")
     d12 = rooms_world(12, 12, seed=0)
     w144 = world_from_dict(d12, source="rooms-12x12")
     ctx = make_context(w144, cfg)
@@ -153,9 +162,9 @@ def _building_scale(log) -> dict:
     p = np.array(d12["start_pose"], dtype=float)
     means = np.array([[p[0] + k * w, p[1] + r * (h + c), p[2]] for r in range(12) for k in range(12)])
     b = GaussianMixtureBelief.uniform(means, np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2]))
-    d = M3PPlanner(ctx).plan(b, rng=np.random.default_rng(2))
-    res["replan_144_modes_s"], res["replan_144_modes_candidates"] = d.wall_s, len(d.candidates)
-    log(f"replan_144_modes_s {d.wall_s:.2f} ({len(b)} modes, {len(d.candidates)} candidates)")
+    res["replan_144_modes_s"], d = _first_replans(ctx, b, repeats)
+    res["replan_144_modes_candidates"] = len(d.candidates)
+    log(f"replan_144_modes_s {res['replan_144_modes_s']:.2f} ({len(b)} modes, {len(d.candidates)} candidates)")
     import resource
 
     res["perf_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
