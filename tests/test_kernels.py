@@ -469,38 +469,38 @@ def test_the_compiled_normal_tails_are_scipys_to_round_off(x):
     np.testing.assert_allclose([_log_ndtr(v) for v in x], log_ndtr(x), rtol=1e-12, atol=1e-300)
 
 
-def test_the_tracker_step_split_over_threads_gives_one_calls_step_to_the_bit(building, monkeypatch):
-    # the pair kernels in blocks on threads; the misses' blocks cut at whole modes (a mode's misses
-    # are conditioned one after another, so a block edge inside a mode would change its result)
+@pytest.mark.parametrize("fused", [False, True])
+def test_the_tracker_step_split_over_threads_gives_one_calls_step_to_the_bit(building, monkeypatch, fused):
+    # the chain's pair kernels in blocks on threads, the misses' blocks cut at whole modes (a
+    # mode's misses are conditioned one after another, so a block edge inside a mode would change
+    # its result); or the fused step's blocks of modes, each mode's step its own
     import m3p.jit as jit
     from m3p.belief import step_kernel
     from m3p.belief.tracker import MultiHypothesisTracker
     from m3p.config import TrackerConfig
     from m3p.models import UnicycleModel
 
+    blocks = []
+    real_blocks = step_kernel.blocks_in_threads
+    monkeypatch.setattr(step_kernel, "blocks_in_threads", lambda *a: blocks.append(real_blocks(*a)) or blocks[-1])
+    monkeypatch.setattr(step_kernel, "ENABLED", fused)
     for world in _worlds(building):
         rng = np.random.default_rng(9)
         tr = MultiHypothesisTracker(UnicycleModel(world.motion), LandmarkSensor(world), TrackerConfig())
         truth, means, covs = _mixtures(world, rng, B=20)
         B, M = means.shape[:2]
-        scans = [tr.sensor.sample(t, rng=rng) for t in truth]
-        D = max(1, max(len(s.ids) for s in scans))
-        ids, z = np.full((B, D), -1), np.zeros((B, D, 2))
-        for b, s in enumerate(scans):
-            ids[b, :len(s.ids)], z[b, :len(s.ids)] = s.ids, s.z
+        ids, z = _scan_batch(tr, truth, rng, false_positive_rate=0.0)
         args = (means, covs, np.full((B, M), -np.log(M)), np.zeros((B, M)), np.ones((B, M), dtype=bool),
                 rng.uniform([0.0, -0.5], [0.4, 0.5], (B, 2)), ids, z)
-        monkeypatch.setattr(step_kernel, "FUSED_MAX_MODES", 0)  # the kernels' own threads, not the fused step
         monkeypatch.setattr(jit, "THREAD_BLOCK", 10**9)
         one = tr.step_batch(*args)
         monkeypatch.setattr(jit, "THREAD_BLOCK", 100)
         monkeypatch.setattr(jit, "threads", lambda: 3)
         split = tr.step_batch(*args)
         assert one[5]["n_pred"].sum() > 300  # enough pairs for three blocks
-        for a, b in zip(one[:5], split[:5]):
-            np.testing.assert_array_equal(a, b)
-        for key in ("n_pred", "n_match", "unexplained"):
-            np.testing.assert_array_equal(one[5][key], split[5][key])
+        _assert_same_step(one, split)
+    # the fused step ran, once in one block and once in three per world; the chain never
+    assert [len(b) for b in blocks] == ([1, 3] * len(_worlds(building)) if fused else [])
 
 
 def _scan_batch(tr, truth, rng, false_positive_rate=0.3):
@@ -557,9 +557,9 @@ def test_the_fused_tracker_step_gives_the_kernels_step_to_the_bit(building, monk
             for finish, temper in ((True, None), (False, 0.7)):
                 args = (means, covs, log_w, beta, alive, u, ids, z)
                 kw = dict(misses=misses, finish=finish, temper=temper)
-                monkeypatch.setattr(step_kernel, "FUSED_MAX_MODES", 0)
+                monkeypatch.setattr(step_kernel, "ENABLED", False)
                 chain = tr.step_batch(*args, **kw)
-                monkeypatch.setattr(step_kernel, "FUSED_MAX_MODES", 10**9)
+                monkeypatch.setattr(step_kernel, "ENABLED", True)
                 n = len(fused)
                 one = tr.step_batch(*args, **kw)
                 assert len(fused) == n + 1 and (scan < 2 or fused[-1] is None)

@@ -1,4 +1,4 @@
-"""The tracker's whole scan step fused into one compiled call, for small batches.
+"""The tracker's whole scan step fused into compiled calls.
 
 :meth:`MultiHypothesisTracker.step_batch` chains seven compiled kernels (prediction,
 visibility, the pairs' Gaussians, the pose margins, the gate, the conditioning on misses, the
@@ -6,15 +6,16 @@ iterated EKF) with some sixty numpy calls between them. On the planner's rollout
 carry a few dozen mode-states, and there the glue, not the arithmetic, is the cost: about
 0.45 ms a step of which the kernels' own work is a tenth. This module runs the same kernels
 and the same glue, numpy's operations in numpy's order (numpy's pairwise sum included), in
-one call: the same numbers to the bit (``tests/test_kernels.py``).
+one call per block of modes: a large batch's modes are split into contiguous blocks run on
+the cores (each mode's step is its own), then the weights are normalised over whole
+mixtures. The same numbers to the bit as the chain (``tests/test_kernels.py``).
 
 It serves the tracker's default evidence model only (``visibility_model`` "pose",
 ``weight_model`` "detection", ``miss_charge`` "conditioned", ``gate`` "likelihood",
-``hit_charge`` "new_information"; :func:`supports`) and runs in one thread, so the tracker
-takes it where a batch's live modes are fewer than :data:`FUSED_MAX_MODES` and keeps its
-threaded kernels for larger ones. A mode with competing same-id pairs (two landmarks of one id
-in view, or two detections of one id) needs scipy's assignment: the kernel reports it and the
-tracker takes its usual path for that scan.
+``hit_charge`` "new_information"; :func:`supports`). A mode with competing same-id pairs (two
+landmarks of one id in view, or two detections of one id) needs scipy's assignment: the kernel
+reports it and the tracker takes its chain for that scan. ``ENABLED = False`` makes the
+tracker keep its chain always (the tests' reference).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import libm
-from ..jit import THREAD_BLOCK, njit
+from ..jit import blocks_in_threads, njit
 from ..models.motion import _predict_kernel
 from ..models.visibility_kernel import _visible_pairs
 from ..geometry import wrap_scalar
@@ -34,7 +35,7 @@ from .margins_kernel import _condition_all, _margins
 from .misses import MissLedger
 from .pairs_kernel import _gate, _gaussians
 
-FUSED_MAX_MODES = THREAD_BLOCK  # live modes: larger batches split their kernels over threads
+ENABLED = True
 
 
 def supports(cfg) -> bool:
@@ -105,35 +106,69 @@ def constants(tracker, min_pd: float, no_edge: float, range_reach: float, log_2p
 def step(consts, means, covs, log_w, beta, alive, u, det_ids, det_z, temper: float, dt: float, misses,
          finish: bool):
     """:meth:`MultiHypothesisTracker.step_batch`'s results for the default evidence model, or
-    None where a mode has competing same-id pairs (the caller's assignment decides those)."""
+    None where a mode has competing same-id pairs (the caller's assignment decides those). A
+    large batch's modes are split into contiguous blocks run on the cores (each mode's step is
+    its own; the weights are normalised over whole mixtures after), the same numbers."""
+    c, e2, noise, lm_ids, map_ids, geo, occ = consts
     led = misses or MissLedger.empty()
-    out = _step(np.ascontiguousarray(means, dtype=float), np.ascontiguousarray(covs, dtype=float),
-                np.ascontiguousarray(log_w, dtype=float), np.ascontiguousarray(beta, dtype=float),
-                np.ascontiguousarray(alive, dtype=np.bool_), np.ascontiguousarray(u, dtype=float),
-                np.ascontiguousarray(det_ids, dtype=np.int64), np.ascontiguousarray(det_z, dtype=float),
-                float(temper), float(dt), bool(finish), *consts, led.keys, led.pd)
-    if out[0]:
+    B, M = log_w.shape
+    F = B * M
+    fm0 = np.ascontiguousarray(means, dtype=float).reshape(F, 3)
+    fP0 = np.ascontiguousarray(covs, dtype=float).reshape(F, 3, 3)
+    alive = np.ascontiguousarray(alive, dtype=np.bool_)
+    u, det_ids = np.ascontiguousarray(u, dtype=float), np.ascontiguousarray(det_ids, dtype=np.int64)
+    det_z = np.ascontiguousarray(det_z, dtype=float)
+    cm, cP, ll, unexplained = np.empty((F, 3)), np.empty((F, 3, 3)), np.empty(F), np.empty(F)
+    n_pred, n_match = np.empty(F, dtype=np.int64), np.empty(F, dtype=np.int64)
+
+    def block(a, b):
+        return _block(a, b, M, fm0, fP0, alive.reshape(F), u, det_ids, det_z, float(dt), c, e2, noise, lm_ids,
+                      map_ids, geo, occ, led.keys, led.pd, cm, cP, ll, n_pred, n_match, unexplained)
+
+    parts = blocks_in_threads(block, F)
+    if any(p[0] for p in parts):
         return None
-    _, m, P, lw, bt, al, n_pred, n_match, inconsistent, max_ll, unexplained, keys, pd = out
-    aux = {"n_pred": n_pred, "n_match": n_match, "inconsistent": inconsistent, "max_loglik": max_ll,
-           "unexplained": unexplained, "misses": MissLedger(keys, pd, np.zeros((len(keys), 0)))}
-    return m, P, lw, bt, al, aux
+    keys, v = (np.concatenate([p[k] for p in parts]) for k in (1, 2)) if len(parts) > 1 else parts[0][1:]
+    lw, bt, al, max_ll, inconsistent, keys, v = _finish(
+        np.ascontiguousarray(log_w, dtype=float), np.ascontiguousarray(beta, dtype=float), alive, ll, n_pred,
+        n_match, det_ids, map_ids, float(temper), float(dt), bool(finish), c, keys, v)
+    aux = {"n_pred": n_pred.reshape(B, M), "n_match": n_match.reshape(B, M), "inconsistent": inconsistent,
+           "max_loglik": max_ll, "unexplained": unexplained.reshape(B, M),
+           "misses": MissLedger(keys, v, np.zeros((len(keys), 0)))}
+    return cm.reshape(B, M, 3), cP.reshape(B, M, 3, 3), lw, bt, al, aux
+
+
+@njit(nogil=True)
+def _block(a, b, M, fm0, fP0, alive, u, det_ids, det_z, dt, c, e2, noise, lm_ids, map_ids, geo, occ, led_keys,
+           led_pd, cm, cP, ll, n_pred, n_match, unexplained):
+    """The flat modes a:b (of mixtures of M): their step written into rows a:b of cm, cP, ll,
+    n_pred, n_match and unexplained. Returns (conflict, the accounts' keys, their v), the
+    keys in pair order."""
+    fm, fP, pf, pl, zhat, clear, H, Rm, mg, d2, logdetS, gated = _pairs(fm0[a:b], fP0[a:b], alive[a:b], u, det_ids,
+                                                                        det_z, dt, a, M, c, e2, noise, lm_ids, geo,
+                                                                        occ)
+    k_idx, d_idx, conflict = _assign(pf, gated)
+    if conflict:
+        return True, np.zeros(0, dtype=np.int64), np.zeros(0)
+    n = b - a
+    bm, bP, b_ll, b_un = fm.copy(), fP.copy(), np.empty(n), np.empty(n)
+    b_pred, b_match = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    keys, v_min = _evidence(a, M, bm, bP, fm, fP, pf, pl, zhat, clear, H, Rm, mg, d2, logdetS, k_idx, d_idx, det_ids,
+                            det_z, map_ids, c, e2, geo, led_keys, led_pd, b_ll, b_pred, b_match, b_un)
+    cm[a:b] = bm
+    cP[a:b] = bP
+    ll[a:b] = b_ll
+    n_pred[a:b] = b_pred
+    n_match[a:b] = b_match
+    unexplained[a:b] = b_un
+    return False, keys, v_min
 
 
 @njit
-def _step(means, covs, log_w, beta, alive, u, det_ids, det_z, temper, dt, finish, c, e2, noise, lm_ids, map_ids,
-          geo, occ, led_keys, led_pd):
+def _finish(log_w, beta, alive, ll, n_pred, n_match, det_ids, map_ids, temper, dt, finish, c, keys, v_min):
+    """Alg. 3's divergence times, the weights (normalised and pruned with ``finish``) and the
+    accounts sorted by key."""
     B, M = log_w.shape
-    fm, fP, pf, pl, zhat, clear, H, Rm, mg, d2, logdetS, gated = _pairs(means, covs, alive, u, det_ids, det_z, dt, c,
-                                                                        e2, noise, lm_ids, geo, occ)
-    k_idx, d_idx, conflict = _assign(pf, gated)
-    if conflict:
-        e = np.zeros(0, dtype=np.int64)
-        return (True, means, covs, log_w, beta, alive, e.reshape(0, 1), e.reshape(0, 1), np.zeros(0, dtype=np.bool_),
-                np.zeros(0), np.zeros((0, 1)), e, np.zeros(0))
-    cm, cP, ll, n_pred, n_match, unexplained, keys, v_min = _evidence(
-        B * M, fm, fP, pf, pl, zhat, clear, H, Rm, mg, d2, logdetS, k_idx, d_idx, det_ids, det_z, map_ids, c, e2, geo,
-        led_keys, led_pd)
     n_det = _detections(det_ids, map_ids)[0]
     beta_o, lw, max_ll, inconsistent = _weights(log_w, beta, alive, ll.reshape(B, M), n_pred.reshape(B, M),
                                                 n_match.reshape(B, M), n_det, temper, dt)
@@ -141,17 +176,16 @@ def _step(means, covs, log_w, beta, alive, u, det_ids, det_z, temper, dt, finish
     if finish:
         lw, alive_o = _normalise_and_prune(lw, alive, c.log_delta_w)
     order = np.argsort(keys, kind="mergesort")
-    return (False, cm.reshape(B, M, 3), cP.reshape(B, M, 3, 3), lw, beta_o, alive_o, n_pred.reshape(B, M),
-            n_match.reshape(B, M), inconsistent, max_ll, unexplained.reshape(B, M), keys[order], v_min[order])
+    return lw, beta_o, alive_o, max_ll, inconsistent, keys[order], v_min[order]
 
 
 @njit
-def _pairs(means, covs, alive, u, det_ids, det_z, dt, c, e2, noise, lm_ids, geo, occ):
-    """The predicted modes and their (mode, landmark) pairs in view: the Gaussians, the pose
-    margins and the gate against the scan's detections."""
-    M = means.shape[1]
-    fm, fP = _predict(means, covs, u, dt, c)
-    flat = np.flatnonzero(alive.ravel())
+def _pairs(means, covs, alive, u, det_ids, det_z, dt, a, M, c, e2, noise, lm_ids, geo, occ):
+    """The predicted modes (flat modes a, a + 1, ... of mixtures of M) and their (mode,
+    landmark) pairs in view, by the block's mode index: the Gaussians, the pose margins and
+    the gate against the scan's detections."""
+    fm, fP = _predict(means, covs, u, dt, a, M, c)
+    flat = np.flatnonzero(alive)
     fov, shift = _soft_edges(fP, flat, c)
     pi, pl, zhat, clear = _visible(fm[flat], fov, shift, c, geo)
     pf = flat[pi]
@@ -161,44 +195,44 @@ def _pairs(means, covs, alive, u, det_ids, det_z, dt, c, e2, noise, lm_ids, geo,
     mg = _pose_margins(fm, fP, pf, pl, zhat, Sx, clear, shift[pi], c, e2, occ)
     D = det_ids.shape[1]
     d2, logdetS, gated = np.empty((n, D)), np.empty(n), np.empty((n, D), dtype=np.bool_)
-    _gate(pf // M, lm_ids[pl], zhat, Sx + Rm, mg[3], det_ids, det_z, c.log_clutter, 0.0, d2, logdetS, gated)
+    _gate((pf + a) // M, lm_ids[pl], zhat, Sx + Rm, mg[3], det_ids, det_z, c.log_clutter, 0.0, d2, logdetS, gated)
     return fm, fP, pf, pl, zhat, clear, H, Rm, mg, d2, logdetS, gated
 
 
 @njit
-def _evidence(F, fm, fP, pf, pl, zhat, clear, H, Rm, mg, d2, logdetS, k_idx, d_idx, det_ids, det_z, map_ids, c, e2,
-              geo, led_keys, led_pd):
-    """The modes conditioned on what they missed and updated by what they matched, each
-    mode's log-likelihood of the scan, its counts and the accounts of its sightings."""
-    n, M = pf.shape[0], F // det_ids.shape[0]
+def _evidence(a, M, cm, cP, fm, fP, pf, pl, zhat, clear, H, Rm, mg, d2, logdetS, k_idx, d_idx, det_ids, det_z,
+              map_ids, c, e2, geo, led_keys, led_pd, ll, n_pred, n_match, unexplained):
+    """The modes cm, cP (the predicted fm, fP) conditioned on what they missed and updated by
+    what they matched; each mode's log-likelihood of the scan, its counts (into ll, n_pred,
+    n_match, unexplained) and the accounts of its sightings."""
+    n = pf.shape[0]
     pd = mg[3]
     matched = np.zeros(n, dtype=np.bool_)
     matched[k_idx] = True
     log_miss = np.empty(n)
     for k in range(n):
         log_miss[k] = math.log1p(-min(pd[k], 1 - 1e-12))
-    cm, cP = fm.copy(), fP.copy()
     _condition_all(cm, cP, fm, pf, ~matched, pd, c.min_pd, mg[1], mg[0], e2, mg[2], H, mg[5], mg[4], log_miss)
-    keys, v_min, ll_pair = _charge(pf, pl, pd, d2, logdetS, k_idx, d_idx, matched, log_miss, c, led_keys, led_pd)
-    n_pred, n_match, ll, unexplained = _per_mode(F, pf, zhat, clear, pd, ll_pair, k_idx, matched, c)
+    keys, v_min, ll_pair = _charge(pf + a, pl, pd, d2, logdetS, k_idx, d_idx, matched, log_miss, c, led_keys,
+                                   led_pd)
+    _per_mode(pf, zhat, clear, pd, ll_pair, k_idx, matched, c, ll, n_pred, n_match, unexplained)
     n_det, n_in_map = _detections(det_ids, map_ids)
-    for f in range(F):
-        ll[f] += float(n_det[f // M] - n_match[f]) * c.log_clutter
-        unexplained[f] += float(max(n_in_map[f // M] - n_match[f], 0))
+    for f in range(ll.shape[0]):
+        ll[f] += float(n_det[(f + a) // M] - n_match[f]) * c.log_clutter
+        unexplained[f] += float(max(n_in_map[(f + a) // M] - n_match[f], 0))
     if k_idx.shape[0]:
-        _update(cm, cP, pf, pl, pf // M, Rm, det_z, k_idx, d_idx, geo[0], c.iterations)
-    return cm, cP, ll, n_pred, n_match, unexplained, keys, v_min
+        _update(cm, cP, pf, pl, (pf + a) // M, Rm, det_z, k_idx, d_idx, geo[0], c.iterations)
+    return keys, v_min
 
 
 @njit
-def _predict(means, covs, u, dt, c):
-    """The EKF prediction of every mode (live or not), each with its mixture's control."""
-    B, M = means.shape[0], means.shape[1]
-    uf = np.empty((B * M, 2))
-    for f in range(B * M):
-        uf[f, 0], uf[f, 1] = u[f // M, 0], u[f // M, 1]
-    return _predict_kernel(means.reshape(B * M, 3), covs.reshape(B * M, 3, 3), uf, dt, c.v_std, c.v_growth,
-                           c.w_std, c.w_growth)
+def _predict(means, covs, u, dt, a, M, c):
+    """The EKF prediction of every mode (live or not) of the block, each with its mixture's control."""
+    F = means.shape[0]
+    uf = np.empty((F, 2))
+    for f in range(F):
+        uf[f, 0], uf[f, 1] = u[(f + a) // M, 0], u[(f + a) // M, 1]
+    return _predict_kernel(means, covs, uf, dt, c.v_std, c.v_growth, c.w_std, c.w_growth)
 
 
 @njit
@@ -312,11 +346,11 @@ def _charge(pf, pl, pd, d2, logdetS, k_idx, d_idx, matched, log_miss, c, led_key
 
 
 @njit
-def _per_mode(F, pf, zhat, clear, pd, ll_pair, k_idx, matched, c):
-    """Per flat mode, summed in pair order (numpy's bincount): predicted-visible landmarks,
-    matches, the scan's log-likelihood and the expected detections it surely missed."""
-    n_pred, n_match = np.zeros(F, dtype=np.int64), np.zeros(F, dtype=np.int64)
-    ll, unexplained = np.zeros(F), np.zeros(F)
+def _per_mode(pf, zhat, clear, pd, ll_pair, k_idx, matched, c, ll, n_pred, n_match, unexplained):
+    """Per mode of the block, summed in pair order (numpy's bincount), into the zeroed
+    outputs: predicted-visible landmarks, matches, the scan's log-likelihood and the expected
+    detections it surely missed."""
+    n_pred[:], n_match[:], ll[:], unexplained[:] = 0, 0, 0.0, 0.0
     for k in range(pf.shape[0]):
         f = pf[k]
         if zhat[k, 0] <= c.max_range and abs(zhat[k, 1]) <= c.half_fov and clear[k] >= 0.5:
@@ -325,7 +359,6 @@ def _per_mode(F, pf, zhat, clear, pd, ll_pair, k_idx, matched, c):
         unexplained[f] += 0.0 if (matched[k] or not pd[k] >= c.sure_miss_pd) else pd[k]
     for j in range(k_idx.shape[0]):
         n_match[pf[k_idx[j]]] += 1
-    return n_pred, n_match, ll, unexplained
 
 
 @njit

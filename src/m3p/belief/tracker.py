@@ -205,7 +205,7 @@ class MultiHypothesisTracker:
         B, M = log_w.shape
         dt = self.motion.dt if dt is None else dt
         temper = cfg.likelihood_temper if temper is None else temper
-        if self._fuses(alive):
+        if self._fuses():
             out = step_kernel.step(self._fused, means, covs, log_w, beta, alive, u, det_ids, det_z, temper, dt,
                                    misses, finish)
             if out is not None:
@@ -324,11 +324,11 @@ class MultiHypothesisTracker:
                "unexplained": unexplained, "misses": aux_misses}
         return means, covs, log_w, beta, alive, aux
 
-    def _fuses(self, alive) -> bool:
-        """Whether this batch takes the fused step (:mod:`m3p.belief.step_kernel`): compiled, the
-        default evidence model, fewer live modes than its threshold (the same numbers as the
-        path below, without its per-call overhead)."""
-        if not (self.use_kernel and step_kernel.supports(self.cfg)) or alive.sum() >= step_kernel.FUSED_MAX_MODES:
+    def _fuses(self) -> bool:
+        """Whether the step takes the fused kernels (:mod:`m3p.belief.step_kernel`): compiled and
+        the default evidence model (the same numbers as the path below, without its per-call
+        overhead)."""
+        if not (self.use_kernel and step_kernel.ENABLED and step_kernel.supports(self.cfg)):
             return False
         if self._fused is None:
             self._fused = step_kernel.constants(self, MIN_PD, NO_EDGE, POSE_RANGE_REACH, LOG_2PI)
