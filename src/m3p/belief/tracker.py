@@ -8,6 +8,7 @@ means (B, M, 3), covs (B, M, 3, 3), log_w (B, M) (-inf for a dead slot), beta (B
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,7 +28,7 @@ from .misses import MissLedger, id_to_position_map
 from .visibility import MIN_PD, NO_EDGE, condition_on_misses, pose_margins
 from .mixture import GaussianMixtureBelief, merge_modes
 
-LOG_2PI = libm.log(2.0 * np.pi)
+LOG_2PI = math.log(2.0 * math.pi)  # the C library's log, as m3p.libm's
 # visibility_model "pose": landmarks up to this far beyond the range limit are predicted (their
 # range margin's std is the mode's position std, a few cm at most once it has seen anything)
 POSE_RANGE_REACH = 0.1  # m

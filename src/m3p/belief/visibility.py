@@ -35,6 +35,7 @@ mode's updated mean.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,7 +48,7 @@ from . import margins_kernel
 # a miss less likely than this to have been a detection does not move the mode (it costs under
 # 0.02 nats and would move it by a small part of its std)
 MIN_PD = 0.02
-LOG_SQRT_2PI = 0.5 * libm.log(2.0 * np.pi)
+LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)  # the C library's log, as m3p.libm's
 NO_EDGE = 1e6  # the margin of an edge that cannot limit a pair (no linear occlusion edge)
 
 
