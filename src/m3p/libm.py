@@ -9,7 +9,8 @@ depend on which of the two ran. Where numba is installed these are numpy ufuncs 
 the C library's functions, so the two paths agree on any CPU; without numba, numpy's own
 (there is no kernel to agree with). numpy's errstate governs them as it does numpy's. Each is
 built at its first use (loading one from numba's cache takes some 70 ms), so that importing
-m3p does not pay for them; Python's ``math`` calls the same C functions, for constants.
+m3p does not pay for them; a tracker builds them all (:func:`load`), so that no replan does.
+Python's ``math`` calls the same C functions, for constants.
 """
 
 from __future__ import annotations
@@ -50,3 +51,10 @@ def __getattr__(name):
     fn = ufunc(signature)(scalar) or numpy_own
     globals()[name] = fn
     return fn
+
+
+def load() -> None:
+    """Build the four now."""
+    for name in _FUNCTIONS:
+        if name not in globals():
+            __getattr__(name)

@@ -63,6 +63,7 @@ class MultiHypothesisTracker:
         self.keeps_accounts = (cfg.weight_model == "detection"
                                and "new_information" in (cfg.miss_charge, cfg.hit_charge))
         self.use_kernel = jit_available()  # the compiled measurement update (m3p.belief.ekf_kernel)
+        libm.load()  # the numpy paths' C library functions, built before any step needs them
         self._fused = None  # the fused step's constants (m3p.belief.step_kernel), gathered at its first use
 
     # --------------------------------------------------------------- single belief
