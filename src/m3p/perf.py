@@ -7,8 +7,9 @@ graph_build_10000_s <= 3, episode_maze_wall_over_sim <= 1.0. The agent's cycle o
 robot: agent_step_track_s (tracking 8 modes, no replan) and agent_step_replan_s (a cycle that
 replans; agent_step_replan_max_s the worst seen), from the paper's 8-mode belief in the maze.
 Building scale: init_rooms64_s once, replan_rooms64_s (rooms 8 x 8) and replan_144_modes_s
-(rooms 12 x 12, a mode in every room) the median over repeats of a fresh planner's first replan. Static precomputations
-(the visibility map, the graph) are cached on disk; the graph benchmark builds without the cache.
+(rooms 12 x 12, a mode in every room) the median over repeats of a fresh planner's first
+replan. Static precomputations (the visibility map, the graph) are cached on disk; the graph
+benchmark builds without the cache.
 """
 
 from __future__ import annotations

@@ -34,6 +34,7 @@ from .ekf_kernel import _iekf
 from .margins_kernel import _condition_all, _margins
 from .misses import MissLedger
 from .pairs_kernel import _gate, _gaussians
+from .visibility import MIN_PD, NO_EDGE
 
 ENABLED = True
 
@@ -54,6 +55,7 @@ class Constants(NamedTuple):
     edge_bearing: float  # TrackerConfig's soft edges
     heading_cap: float  # rad: the widened field of view's cap
     edge_occlusion: float
+    shift_cap: float  # m: the soft occlusion edge's cap
     rmax: float  # the predicted view's range: max_range plus the margins
     half_fov: float
     max_range: float
@@ -80,9 +82,10 @@ class Constants(NamedTuple):
     iterations: int
 
 
-def constants(tracker, min_pd: float, no_edge: float, range_reach: float, log_2pi: float) -> tuple:
+def constants(tracker, range_reach: float, heading_cap: float, shift_cap: float, log_2pi: float) -> tuple:
     """What the fused step reads of a tracker, its models and its world, gathered once:
-    (Constants, e2, noise, landmark ids, the map's ids, the geometry, the occlusion arrays)."""
+    (Constants, e2, noise, landmark ids, the map's ids, the geometry, the occlusion arrays).
+    The scalars after ``tracker`` are the tracker module's (it imports this one)."""
     cfg, s, m = tracker.cfg, tracker.sensor, tracker.motion
     sc, mc = s.cfg, m.cfg
     rmax = sc.max_range + (cfg.edge_range + range_reach)  # as the sensor adds its margin
@@ -90,8 +93,8 @@ def constants(tracker, min_pd: float, no_edge: float, range_reach: float, log_2p
     nx, ny = s._pvs_shape if pvs else (0, 0)
     b = s.world.bounds
     f = [mc.speed_std, mc.speed_std_growth, mc.turn_rate_std, mc.turn_rate_std_growth, cfg.edge_bearing,
-         np.radians(15.0), cfg.edge_occlusion, rmax, sc.half_fov, sc.max_range, cfg.p_detect, no_edge,
-         tracker.log_clutter, min_pd, cfg.sure_miss_pd, libm.log(cfg.p_detect), libm.log(cfg.delta_w), log_2pi,
+         heading_cap, cfg.edge_occlusion, shift_cap, rmax, sc.half_fov, sc.max_range, cfg.p_detect, NO_EDGE,
+         tracker.log_clutter, MIN_PD, cfg.sure_miss_pd, libm.log(cfg.p_detect), libm.log(cfg.delta_w), log_2pi,
          s._cos_incidence, s._tol, b[0], b[1], s.PVS_CELL, s.PVS_SHIFT]
     i = [pvs and not rmax > s._reach, nx, ny, s.N_BINS, len(s.lm_xy), tracker.n_landmarks,
          max(1, cfg.iekf_iterations)]
@@ -246,7 +249,7 @@ def _soft_edges(fP, flat, c):
         bm = c.edge_bearing + min(3.0 * math.sqrt(fP[f, 2, 2]), c.heading_cap)
         fov[i] = c.half_fov + bm
         pos_std = math.sqrt(max(fP[f, 0, 0], fP[f, 1, 1]))
-        shift[i] = min(max(2.0 * pos_std, c.edge_occlusion), 0.1)
+        shift[i] = min(max(2.0 * pos_std, c.edge_occlusion), c.shift_cap)
     return fov, shift
 
 

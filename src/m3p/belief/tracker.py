@@ -25,13 +25,15 @@ from .contact import condition_on_contact
 from . import pairs_kernel, step_kernel
 from .ekf_kernel import iekf_update
 from .misses import MissLedger, id_to_position_map
-from .visibility import MIN_PD, NO_EDGE, condition_on_misses, pose_margins
+from .visibility import condition_on_misses, pose_margins
 from .mixture import GaussianMixtureBelief, merge_modes
 
 LOG_2PI = math.log(2.0 * math.pi)  # the C library's log, as m3p.libm's
 # visibility_model "pose": landmarks up to this far beyond the range limit are predicted (their
 # range margin's std is the mode's position std, a few cm at most once it has seen anything)
 POSE_RANGE_REACH = 0.1  # m
+HEADING_MARGIN_CAP = np.radians(15.0)  # rad: a mode's field of view widens by 3 heading sigma, at most this
+SHIFT_CAP = 0.1  # m: the soft occlusion edge's sideways test points, at most this far off the pose
 STEP_CHUNK = 65_536  # modes per step_batch call when one belief is larger (a dense prior)
 
 
@@ -224,9 +226,9 @@ class MultiHypothesisTracker:
         # widen each mode's predicted region by 3 sigma of its heading (capped): a landmark just
         # outside a mode's field of view may well be inside the robot's
         th_std = np.sqrt(fP[flat, 2, 2])
-        bmargin = cfg.edge_bearing + np.minimum(3.0 * th_std, np.radians(15.0))
+        bmargin = cfg.edge_bearing + np.minimum(3.0 * th_std, HEADING_MARGIN_CAP)
         pos_std = np.sqrt(np.maximum(fP[flat, 0, 0], fP[flat, 1, 1]))
-        shift = np.clip(2.0 * pos_std, cfg.edge_occlusion, 0.1)
+        shift = np.clip(2.0 * pos_std, cfg.edge_occlusion, SHIFT_CAP)
         reach = cfg.edge_range + (POSE_RANGE_REACH if cfg.visibility_model == "pose" else 0.0)
         pi, pl, zhat, clear = self.sensor.visible_soft(fm[flat], reach, bmargin, shift)
         pf = flat[pi]  # flat mode index of each predicted pair
@@ -333,7 +335,7 @@ class MultiHypothesisTracker:
         if not (self.use_kernel and step_kernel.ENABLED and step_kernel.supports(self.cfg)):
             return False
         if self._fused is None:
-            self._fused = step_kernel.constants(self, MIN_PD, NO_EDGE, POSE_RANGE_REACH, LOG_2PI)
+            self._fused = step_kernel.constants(self, POSE_RANGE_REACH, HEADING_MARGIN_CAP, SHIFT_CAP, LOG_2PI)
         return True
 
     def _pair_gaussians(self, fm, fP, pf, pl, zhat):
