@@ -250,3 +250,61 @@ def test_modes_left_out_of_a_wide_plan_are_priced_for_their_collisions(ctx):
     assert max(c.collision_prob for c in d.candidates) >= 0.2 - 1e-9  # some candidate drives `near` into the wall
     assert all(c.collision_prob >= 0.8 * n.collision_prob - 1e-12 for c, n in zip(d.candidates, narrow.candidates))
     assert d.candidates[d.chosen].collision_prob == 0.0  # and the choice avoids it
+
+
+def test_the_entropy_rate_objective_is_the_entropy_decrease_per_second_less_the_collision_penalty(ctx):
+    w = np.array([0.6, 0.4])
+    b = _belief(w)
+    h0 = -(w * np.log(w)).sum()
+    for d in (0.2, 0.6):
+        free = _evaluate(ctx, b, d, c_fail=0.0, time_weight=0.0, objective="entropy_rate", rate_offset=1.0)
+        assert free.score[0] == pytest.approx((h0 - free.final_entropy[0] @ w) / (free.expected_time[0] + 1.0))
+        assert free.score[0] > 0  # the unique landmark is seen either way: the entropy falls
+    far = _evaluate(ctx, b, 0.6, c_fail=0.0, time_weight=0.0, objective="entropy_rate")
+    hit = _evaluate(ctx, b, 0.6, c_fail=1e6, time_weight=0.0, objective="entropy_rate")
+    paper_far = _evaluate(ctx, b, 0.6, c_fail=0.0, time_weight=0.0)
+    paper_hit = _evaluate(ctx, b, 0.6, c_fail=1e6, time_weight=0.0)
+    # the penalty is the paper's, outside the ratio: a collision is not cheaper for being slow
+    assert far.score[0] - hit.score[0] == pytest.approx(paper_far.score[0] - paper_hit.score[0])
+
+
+def test_local_motions_are_the_free_short_moves_and_turns_that_are_no_detour(ctx):
+    from m3p.planning.motions import local_motions, relative_motions
+
+    rel = relative_motions()
+    assert rel.shape == (3 + 8 * 3, 3)
+    start = np.array([0.6, 1.15, 0.0])  # 0.6 m from the west wall: 1 m back is outside
+    got = local_motions(ctx, start)
+    kept = {tuple(np.round(r, 6)) for r, _, _ in got}
+    assert {(0.0, 0.0, round(a, 6)) for a in (np.pi / 2, np.pi, -np.pi / 2)} <= kept  # turns always
+    assert (round(-1.0, 6), 0.0, round(np.pi, 6)) not in kept
+    assert len(got) < len(rel)
+    for r, goal, path in got:
+        assert ctx.grid.is_free(*goal[:2])
+        assert np.allclose(path[0], start[:2])
+        d = np.hypot(*r[:2])
+        if d > 0:
+            assert np.allclose(path[-1], goal[:2], atol=ctx.grid.res)
+            assert np.hypot(*np.diff(path, axis=0).T).sum() <= 2 * d + 0.2 + 1e-9
+
+
+def test_m3p_weighs_the_local_motions_beside_its_targets(ctx):
+    import dataclasses
+
+    from m3p.planning.m3p import M3PPlanner
+    from m3p.planning.motions import local_motions
+
+    b = _belief([0.5, 0.5])
+
+    def planned(local):
+        cfg = Config()
+        c = make_context(ctx.world, dataclasses.replace(cfg, planner=cfg.planner.with_(local_motions=local)),
+                         use_cache=False)
+        return M3PPlanner(c).plan(b, rng=np.random.default_rng(0))
+
+    on, off = planned(True), planned(False)
+    local = [c for c in on.candidates if "relative_motion" in c.extra]
+    assert len(local) == len(local_motions(ctx, b.means[b.best()])) > 0
+    assert len(on.candidates) == len(off.candidates) + len(local)
+    assert not any("relative_motion" in c.extra for c in off.candidates)
+    assert all(c.mode == b.best() for c in local)

@@ -321,9 +321,14 @@ class PlannerConfig(_Validated):
     collision_check_steps: int = 10  # replan when a mode is expected to collide within this
     time_weight: float = 1e-3  # tie-break: score minus this per expected second
     # "gain": the paper's score, expected modes removed (minus c_fail / T); "rate": that gain
-    # per second of the candidate's expected duration plus rate_offset
+    # per second of the candidate's expected duration plus rate_offset; "entropy_rate": the
+    # expected decrease of the mode weights' entropy per second of expected duration plus
+    # rate_offset, minus c_fail / T (m3p.planning.infogain.objective_score)
     objective: str = "gain"
     rate_offset: float = 1.0  # s: the stop, the replan and the scans a decision costs besides its motion
+    # also weigh the local motion set (m3p.planning.motions: turns in place and 0.3-1 m moves
+    # in 8 directions from the heaviest mode) beside the targets' candidates
+    local_motions: bool = False
     max_targets_per_mode: int = 2  # candidates per mode (best targets by Alg. 2 + tie-breaks)
     # rollouts are exact (the tracker on candidates x modes mixtures) while candidates x modes^2
     # (mode-states per rollout step) stays at or under this; above, the gain is estimated by
@@ -363,8 +368,10 @@ class PlannerConfig(_Validated):
     }
 
     def _extra_checks(self):
-        if self.objective not in ("gain", "rate"):
-            raise ConfigError(f"planner.objective must be 'gain' or 'rate', got {self.objective!r}")
+        if not isinstance(self.local_motions, bool):
+            raise ConfigError(f"planner.local_motions must be true or false, got {self.local_motions!r}")
+        if self.objective not in ("gain", "rate", "entropy_rate"):
+            raise ConfigError(f"planner.objective must be 'gain', 'rate' or 'entropy_rate', got {self.objective!r}")
 
 
 @dataclass(frozen=True)

@@ -20,10 +20,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import PlanningError
-from ..geometry import se2_compose
 from .base import Candidate, Decision
 from .infogain import evaluate_candidates, weight_entropy
 from .m3p import SafePlanner
+from .motions import DISTANCES, N_DIRECTIONS, local_motions
 from .paths import path_length
 from .policy import ConstantPolicy, PathSet, SequencePolicy
 
@@ -128,37 +128,16 @@ class EntropyPlanner(_Baseline):
     """Active Markov Localization's greedy step over a fixed motion set."""
 
     name = "entropy"
-    distances = (0.3, 0.6, 1.0)  # m
-    n_directions = 8
+    distances = DISTANCES  # m
+    n_directions = N_DIRECTIONS
     travel_cost = 0.05  # nats per second of expected travel
-
-    def _motion_set(self):
-        out = [np.array([0.0, 0.0, np.pi / 2]), np.array([0.0, 0.0, np.pi]), np.array([0.0, 0.0, -np.pi / 2])]
-        for a in np.arange(self.n_directions) * (2 * np.pi / self.n_directions):
-            for r in self.distances:
-                out.append(np.array([r * np.cos(a), r * np.sin(a), a]))
-        return np.array(out)
 
     def _plan(self, belief, rng):
         if len(belief) < 2:
             raise PlanningError("one mode: nothing to disambiguate")
         i = belief.best()
-        start = belief.means[i]
-        search = self.ctx.paths.from_start(start)
         cands, paths, heads = [], [], []
-        for rel in self._motion_set():
-            goal = se2_compose(start, rel)
-            if np.hypot(*rel[:2]) < 1e-9:  # a turn in place
-                path = np.array([start[:2], start[:2] + 1e-3 * np.array([np.cos(goal[2]), np.sin(goal[2])])])
-            else:
-                if not self.ctx.grid.is_free(*goal[:2]):
-                    continue
-                try:
-                    path = self.ctx.paths.path(search, goal)
-                except PlanningError:
-                    continue
-                if path_length(path) > 2.0 * np.hypot(*rel[:2]) + 0.2:
-                    continue  # a relative motion, not a detour through another room
+        for rel, goal, path in local_motions(self.ctx, belief.means[i], self.distances, self.n_directions):
             cands.append(self._candidate(belief, i, goal, path, relative_motion=rel.tolist()))
             paths.append(path)
             heads.append(goal[2])

@@ -25,7 +25,7 @@ import math
 import numpy as np
 
 from ..jit import available as jit_available, njit
-from .infogain import Evaluation, _score, same_history, weight_entropy
+from .infogain import Evaluation, objective_score, same_history, weight_entropy
 
 
 def scans_to_prune(tracker_cfg) -> int:
@@ -82,9 +82,9 @@ def estimate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     penalty = np.where(collided_at > 0, c_fail / np.maximum(collided_at, 1), 0.0)
     gain = removed @ w
     exp_time = (ended_at * dt) @ w
-    score = _score((removed - penalty) @ w, exp_time, objective, rate_offset) - time_weight * exp_time
     left_w = np.where((removed_at > 0) & (removed_at <= ended_at[:, :, None]), 0.0, w[None, None, :])
     ent = weight_entropy(left_w / left_w.sum(axis=2, keepdims=True))
+    score = objective_score(objective, w, removed, penalty, ent, exp_time, rate_offset) - time_weight * exp_time
     return Evaluation(score=score, gain=gain, collision_prob=(collided_at > 0) @ w, expected_time=exp_time,
                       removed=removed, steps=t, final_entropy=ent)
 

@@ -22,6 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 
 
+OBJECTIVES = ("gain", "rate", "entropy_rate")
+
+
 @dataclass
 class Evaluation:
     score: np.ndarray  # (C,) expected gain (minus collision penalty and time tie-break)
@@ -154,16 +157,27 @@ def _evaluation(belief, alive, log_w, collided_at, duration, C, steps, truncated
     penalty = np.where(collided_at > 0, c_fail / np.maximum(collided_at, 1), 0.0).reshape(C, M)
     gain = removed @ w
     exp_time = duration.reshape(C, M) @ w
-    score = _score((removed - penalty) @ w, exp_time, objective, rate_offset) - time_weight * exp_time
-    coll = (collided_at.reshape(C, M) > 0) @ w
     ent = weight_entropy(np.where(alive, np.exp(log_w), 0.0)).reshape(C, M)
+    score = objective_score(objective, w, removed, penalty, ent, exp_time, rate_offset) - time_weight * exp_time
+    coll = (collided_at.reshape(C, M) > 0) @ w
     return Evaluation(score=score, gain=gain, collision_prob=coll, expected_time=exp_time,
                       removed=removed, steps=steps, final_entropy=ent, truncated=truncated)
 
 
-def _score(expected_gain, expected_time, objective: str, rate_offset: float):
+def objective_score(objective: str, w, removed, penalty, final_entropy, expected_time, rate_offset: float):
+    """(C,) the candidates' scores before the time tie-break, from rollouts under each truth j
+    of weight w (M,): modes ``removed`` (C, M), the collision ``penalty`` c_fail / T (C, M),
+    the weights' ``final_entropy`` (C, M) and the ``expected_time`` (C,).
+
+    "gain" (the paper's): expected modes removed minus the expected penalty. "rate": that per
+    second of expected duration plus ``rate_offset``. "entropy_rate": the expected decrease of
+    the weights' entropy (nats: what a scan tells, even where no mode is removed yet) per
+    second of expected duration plus ``rate_offset``, minus the expected penalty."""
     if objective == "gain":
-        return expected_gain
+        return (removed - penalty) @ w
     if objective == "rate":
-        return expected_gain / (expected_time + rate_offset)
-    raise ValueError(f"objective must be 'gain' or 'rate', got {objective!r}")
+        return ((removed - penalty) @ w) / (expected_time + rate_offset)
+    if objective == "entropy_rate":
+        info = weight_entropy(w) - final_entropy @ w
+        return info / (expected_time + rate_offset) - penalty @ w
+    raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")

@@ -20,6 +20,7 @@ from .base import Candidate, Decision, PlanningContext, replan_reason
 from .berth import berth_planner, grid_paths
 from .counting import estimate_candidates
 from .infogain import evaluate_candidates
+from .motions import local_motions
 from .paths import path_length, rrt_star
 from .policy import PathSet, SpinPolicy
 from .safety import unplanned_collisions
@@ -99,6 +100,8 @@ class M3PPlanner(SafePlanner):
                 cands.append(Candidate(i, int(belief.ids[i]), np.asarray(tg.pose, dtype=float), np.asarray(path),
                                        extra={"target_node": tg.node, "alg2_weight": tg.alg2_weight,
                                               "confusion": tg.confusion, "radius": tg.radius}))
+        if cfg.local_motions:
+            cands += self._local(belief)
         if not cands:
             raise PlanningError("no candidate: no target reachable")
         paths = PathSet.from_paths([c.path for c in cands], [c.target[2] for c in cands])
@@ -121,6 +124,13 @@ class M3PPlanner(SafePlanner):
         c = cands[best]
         return Decision(policy=ctx.path_policy(c.mode_id, c.path, c.target[2]), candidates=cands, chosen=best,
                         truncated=ev.truncated, estimated=estimated, planned_ids=belief.ids.copy() if wide else None)
+
+    def _local(self, belief):
+        """The local motion set (:mod:`m3p.planning.motions`) from the heaviest mode, as
+        candidates of that mode."""
+        i = belief.best()
+        return [Candidate(i, int(belief.ids[i]), goal, np.asarray(path), extra={"relative_motion": rel.tolist()})
+                for rel, goal, path in local_motions(self.ctx, belief.means[i])]
 
     def _paths(self, belief, targets, rng):
         """Each mode's path to each of its targets (None where none is found): grid paths
