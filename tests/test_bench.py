@@ -182,6 +182,50 @@ def test_faults_are_part_of_an_episodes_identity(tmp_path):
     assert "spin (paper weights)" in write_report(tmp_path).stats[WORLD]
 
 
+
+def test_parameters_of_a_config_file_are_part_of_an_episodes_identity(tmp_path):
+    from m3p.config import Config
+    from m3p.config_file import with_overrides
+    from m3p.sim import EpisodeOptions, run_episode
+
+    # the same parameters written two ways (1 and 1.0, another order) are one setting
+    cfg_a = {"tracker": {"likelihood_temper": 1}, "planner": {"local_motions": True}}
+    cfg_b = {"planner": {"local_motions": True}, "tracker": {"likelihood_temper": 1.0}}
+    plain = run_bench([WORLD], ["m3p"], [0], tmp_path, max_time=3.0, progress=False)
+    full = run_bench([WORLD], ["m3p"], [0], tmp_path, max_time=3.0, settings={"config": cfg_a}, progress=False)
+    again = run_bench([WORLD], ["m3p"], [0], tmp_path, max_time=3.0, settings={"config": cfg_b}, progress=False)
+    assert again == full and len(read_episodes(tmp_path / "episodes.jsonl")) == 2  # resumed: nothing rerun
+    assert full[0]["config"] == cfg_a and "config" not in plain[0]
+    # the record is the episode those parameters give
+    ep = run_episode(load_world(WORLD), with_overrides(Config(max_time=3.0), cfg_a), seed=0,
+                     options=EpisodeOptions(planner="m3p"))
+    assert full[0]["true_start"] == ep.summary["true_start"]
+    assert full[0]["time_to_localize_s"] == ep.summary["time_to_localize_s"]
+    assert full[0]["replans"] == ep.summary["replans"]
+    labels = set(write_report(tmp_path).stats[WORLD])
+    assert labels == {"m3p", "m3p (planner.local_motions=true, tracker.likelihood_temper=1)"}
+
+
+@pytest.mark.parametrize("text,expect", [
+    ("planner: {objective: fastest}", "planner.objective must be"),
+    ("planner: {lookahed: 0.2}", "planner.lookahed: unknown parameter"),
+    ("sensor: {max_range: 2}", "sensor: not a section here (the world's own"),
+    ("planner: {local_motions: 1}", "planner.local_motions: must be true or false"),
+    ("tracker: {likelihood_temper: high}", "tracker.likelihood_temper: must be a number"),
+    ("tracker: {weight_model: paper}", "set by the option --weight-model"),
+    ("tracker: {likelihood_temper: 2}", "tracker.likelihood_temper must be <= 1"),
+    ("[1, 2]", "must be a mapping of sections"),
+    ("planner: [1, 2", "not YAML or JSON"),
+])
+def test_a_bad_config_file_is_refused_naming_the_file_and_the_field(tmp_path, text, expect):
+    from m3p.config_file import read_overrides
+
+    p = tmp_path / "params.yaml"
+    p.write_text(text + "\n")
+    with pytest.raises(ConfigError) as e:
+        read_overrides(p)
+    assert str(p) in str(e.value) and expect in str(e.value), str(e.value)
+
 def test_dask_executor_against_a_local_cluster(tmp_path):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,

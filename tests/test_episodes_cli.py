@@ -148,6 +148,9 @@ def test_bad_worlds_exit_2_with_a_clear_line(tmp_path, name):
     (["bench", "maze", "--seeds", "x:y", "--out", "/tmp/m3p-bad-bench"], "--seeds"),
     (["bench", "maze", "--planners", "m3p,nope", "--seeds", "0:1", "--out", "/tmp/m3p-bad-bench"], "--planners"),
     (["report", "/nonexistent-dir"], "episodes.jsonl"),
+    (["run", "maze", "--config", "/nonexistent/params.yaml"], "/nonexistent/params.yaml: cannot read"),
+    (["bench", "maze", "--seeds", "0:1", "--config", "/nonexistent/params.yaml", "--out", "/tmp/m3p-bad-bench"],
+     "/nonexistent/params.yaml: cannot read"),
 ])
 def test_bad_options_exit_2(args, expect):
     r = _cli(*args)

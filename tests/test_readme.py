@@ -35,3 +35,15 @@ def test_the_builtin_worlds_regenerate_from_the_repository_alone():
     data = ROOT / "src" / "m3p" / "world" / "data"
     assert mod.maze(ROOT / "scripts" / "data" / "edpl_maze.json") == yaml.safe_load((data / "maze.yaml").read_text())
     assert mod.four_rooms() == yaml.safe_load((data / "four_rooms.yaml").read_text())
+
+
+def test_the_readme_parameters_example_is_the_committed_config_and_is_accepted():
+    from m3p.config import Config
+    from m3p.config_file import read_overrides, with_overrides
+
+    block = re.search(r"\*\*Parameters\.\*\*.*?```yaml\n(.*?)```", (ROOT / "README.md").read_text(), re.S).group(1)
+    path = ROOT / "docs" / "configs" / "full-strength.yaml"
+    body = "".join(line + "\n" for line in path.read_text().splitlines() if not line.startswith("#"))
+    assert block == body
+    cfg = with_overrides(Config(), read_overrides(path))
+    assert cfg.tracker.likelihood_temper == 1.0 and cfg.planner.objective == "entropy_rate" and cfg.planner.local_motions

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .config_file import canonical, with_overrides
 from .errors import ConfigError, M3PError
 
 
@@ -45,7 +46,8 @@ NO_FAULTS = {"p_miss": 0.0, "false_positive_rate": 0.0, "noise_scale": 1.0}
 FAULT_KEYS = tuple(NO_FAULTS)
 # everything but world, planner and seed that makes an episode what it is, with the value that
 # records written before the setting existed had
-DEFAULTS = {**NO_FAULTS, "path_planner": "grid", "weight_model": "detection", "kidnap_at": None, "kidnap_to": None}
+DEFAULTS = {**NO_FAULTS, "path_planner": "grid", "weight_model": "detection", "kidnap_at": None, "kidnap_to": None,
+            "config": None}
 
 
 def _norm(k, v):
@@ -53,6 +55,8 @@ def _norm(k, v):
         return float(v)
     if k == "kidnap_to" and v is not None:
         return tuple(round(float(x), 6) for x in v)
+    if k == "config":
+        return canonical(v)
     return v
 
 
@@ -62,14 +66,15 @@ def settings_key(settings: dict) -> tuple:
 
 def episode_key(rec: dict) -> tuple:
     """What identifies an episode of a benchmark: world, planner, seed and its settings (the
-    faults, the path planner, the weight model, the kidnapping)."""
+    faults, the path planner, the weight model, the kidnapping, the parameters of --config)."""
     return (rec["world"], rec["planner"], int(rec["seed"])) + settings_key(rec)
 
 
 def run_one(world_spec: str, planner: str, seed: int, max_time: float, settings: dict | None = None,
             run_dir: str | None = None) -> dict:
     """One episode as a JSON-able record; never raises (errors are recorded). ``settings``:
-    any of DEFAULTS (the true robot's faults, path_planner, weight_model, kidnap_at, kidnap_to).
+    any of DEFAULTS (the true robot's faults, path_planner, weight_model, kidnap_at, kidnap_to,
+    config: parameter overrides as :func:`m3p.config_file.with_overrides` takes them).
     ``run_dir``: also keep the episode's log there, with its replay.html."""
     t0 = time.perf_counter()
     st = {**DEFAULTS, **(settings or {})}
@@ -80,6 +85,7 @@ def run_one(world_spec: str, planner: str, seed: int, max_time: float, settings:
 
         world = load_world(world_spec)
         cfg = Config(tracker=TrackerConfig(weight_model=st["weight_model"]), max_time=max_time)
+        cfg = with_overrides(cfg, st["config"] or {})
         opts = {k: st[k] for k in (*FAULT_KEYS, "path_planner", "kidnap_at", "kidnap_to")}
         ep = run_episode(world, cfg, seed=seed, options=EpisodeOptions(planner=planner, oracle=True, out_dir=run_dir,
                                                                        **opts))
@@ -99,6 +105,8 @@ def run_one(world_spec: str, planner: str, seed: int, max_time: float, settings:
     rec["world"] = world_spec
     rec["planner"] = planner
     rec["path_planner"], rec["weight_model"] = st["path_planner"], st["weight_model"]
+    if st["config"]:
+        rec["config"] = st["config"]
     rec["max_time_s"] = float(max_time)
     return rec
 
@@ -155,7 +163,8 @@ def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor:
               progress=True, keep_runs: bool = False) -> list[dict]:
     """Run what is not yet in out/episodes.jsonl; return every record of the benchmark.
     ``settings`` (any of DEFAULTS: the true robot's faults p_miss, false_positive_rate,
-    noise_scale; path_planner; weight_model; kidnap_at and kidnap_to) apply to every episode
+    noise_scale; path_planner; weight_model; kidnap_at and kidnap_to; config, the parameters
+    of --config) apply to every episode
     and are part of each episode's identity: one directory can hold runs with and without.
     ``keep_runs``: keep every episode's log and replay.html under out/runs/."""
     from .planning.registry import PLANNERS

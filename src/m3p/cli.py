@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
+from .config_file import read_overrides, with_overrides
 from .errors import ConfigError, M3PError
 from .planning.registry import PLANNERS
 
@@ -142,6 +143,9 @@ def build_parser():
     r.add_argument("--weight-model", default="detection", choices=["detection", "paper"],
                    help="mode weight update: detection likelihood (default) or the paper's Alg. 3")
     r.add_argument("--max-time", type=_positive, default=300.0, help="simulated seconds at most (default 300)")
+    r.add_argument("--config", type=Path, metavar="FILE",
+                   help="parameters (YAML or JSON: {section: {parameter: value}}, sections tracker, init, graph, "
+                        "planner, detector); what it does not name keeps its default")
     r.add_argument("--p-miss", type=_probability, default=0.0, help="true sensor misses each visible landmark with P")
     r.add_argument("--false-positive-rate", type=_nonneg, default=0.0,
                    help="expected spurious detections per scan (ids in and not in the map)")
@@ -195,6 +199,8 @@ def build_parser():
     b.add_argument("--weight-model", default="detection", choices=["detection", "paper"], help="as for `m3p run`")
     b.add_argument("--kidnap-at", type=_nonneg, metavar="T", help="kidnap every episode at T s, as for `m3p run`")
     b.add_argument("--kidnap-to", type=_finite, nargs=3, metavar=("X", "Y", "THETA"), help="as for `m3p run`")
+    b.add_argument("--config", type=Path, metavar="FILE",
+                   help="parameters for every episode, as for `m3p run`; part of an episode's identity")
     b.add_argument("--out", type=Path, required=True, help="directory for episodes.jsonl, report.md and the plots")
     b.add_argument("--keep-runs", action="store_true",
                    help="keep every episode's log and replay.html under OUT/runs (linked from report.html)")
@@ -289,7 +295,8 @@ def _dispatch(args):
                          settings=dict(p_miss=args.p_miss, false_positive_rate=args.false_positive_rate,
                                        noise_scale=args.noise_scale, path_planner=args.path_planner,
                                        weight_model=args.weight_model, kidnap_at=args.kidnap_at,
-                                       kidnap_to=tuple(args.kidnap_to) if args.kidnap_to else None),
+                                       kidnap_to=tuple(args.kidnap_to) if args.kidnap_to else None,
+                                       config=read_overrides(args.config) if args.config else None),
                          keep_runs=args.keep_runs)
         cmd = "m3p " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("m3p") else None
         rep = write_report(args.out, command=cmd)
@@ -317,6 +324,7 @@ def _dispatch(args):
                             noise_scale=args.noise_scale,
                             kidnap_at=args.kidnap_at,
                             kidnap_to=tuple(args.kidnap_to) if args.kidnap_to is not None else None),
+                overrides=read_overrides(args.config) if args.config else None,
                 bag=_writable_file(args.bag, (".mcap",), "--bag") if args.bag is not None else None)
 
 
@@ -366,7 +374,7 @@ def _replay(args):
 
 
 def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_time, out, as_json, animation,
-         faults=None, bag=None):
+         faults=None, bag=None, overrides=None):
     from .config import Config, TrackerConfig
     from .sim import EpisodeOptions, run_episode
     from .world import load_world
@@ -375,7 +383,7 @@ def _run(world_spec, seed, true_pose, planner, path_planner, weight_model, max_t
     if true_pose is None and seed is None and world.start_pose is not None:
         true_pose = tuple(world.start_pose)  # the world's own start, unless a seed asks for a drawn one
     seed = 0 if seed is None else seed
-    cfg = Config(tracker=TrackerConfig(weight_model=weight_model), max_time=max_time)
+    cfg = with_overrides(Config(tracker=TrackerConfig(weight_model=weight_model), max_time=max_time), overrides or {})
     if out is not None:
         _writable_dir(out)
     progress = (lambda s: print(s, file=sys.stderr, flush=True)) if as_json else (lambda s: print(s, flush=True))

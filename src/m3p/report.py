@@ -42,7 +42,7 @@ def success(r) -> bool:
 
 def label(r) -> str:
     """The planner's name, with what differs from the default settings: the true robot's
-    faults, the path planner, the weight model, a kidnapping."""
+    faults, the path planner, the weight model, a kidnapping, the parameters of --config."""
     f = [(k, r.get(k, d)) for k, d in NO_FAULTS.items() if r.get(k, d) != d]
     short = {"p_miss": "miss", "false_positive_rate": "fp", "noise_scale": "noise x"}
     tags = [f"{short[k]}{'' if k == 'noise_scale' else ' '}{v:g}" for k, v in f]
@@ -52,7 +52,13 @@ def label(r) -> str:
         tags.append(f"{r['weight_model']} weights")
     if r.get("kidnap_at") is not None:
         tags.append(f"kidnapped at {r['kidnap_at']:g} s")
+    for section, values in sorted((r.get("config") or {}).items()):
+        tags += [f"{section}.{k}={_value(v)}" for k, v in sorted(values.items())]
     return r["planner"] + (" (" + ", ".join(tags) + ")" if tags else "")
+
+
+def _value(v) -> str:
+    return ("true" if v else "false") if isinstance(v, bool) else (f"{v:g}" if isinstance(v, float) else str(v))
 
 
 def summarize(records) -> dict:

@@ -1,0 +1,4 @@
+# The scans at full strength, the entropy-rate objective and the local motions (README:
+# "Every candidate is evaluated"); docs/results.md, "The maze at full strength"
+tracker: {likelihood_temper: 1.0}
+planner: {objective: entropy_rate, local_motions: true}
