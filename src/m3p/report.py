@@ -275,10 +275,34 @@ def _order(labels):
     return sorted(labels, key=key)
 
 
+def _tick(lab: str, n: int) -> str:
+    """A label for an axis tick: the planner, then each of its settings on a line of its own (a
+    parameter by its name alone), then the episode count."""
+    name, _, tags = lab.partition(" (")
+    lines = [name] + [t.split(".", 1)[-1] if "=" in t else t for t in tags.rstrip(")").split(", ") if t]
+    return "\n".join(lines + [f"n={n}"])
+
+
+def _legend_text(lab: str, n: int) -> str:
+    """A label for a legend: the tick's lines (:func:`_tick`) as wrapped text."""
+    import textwrap
+
+    first, *rest = _tick(lab, n).split("\n")
+    return textwrap.fill(first + (" (" + ", ".join(rest[:-1]) + ")" if rest[:-1] else "") + f" ({rest[-1]})", 44)
+
+
+def _panel_width(stats) -> float:
+    """Inches per world's panel: room for its ticks, wider where labels carry settings."""
+    n = max(len(v) for v in stats.values()) + 1
+    tall = any(" (" in p for v in stats.values() for p in v)
+    return max(4.8, (1.45 if tall else 0.8) * n)
+
+
 def _success_plot(path, records, stats):
     plt = _pyplot()
     worlds = list(stats)
-    fig, axes = plt.subplots(1, len(worlds), figsize=(4.8 * len(worlds), 3.8), squeeze=False, layout="constrained")
+    fig, axes = plt.subplots(1, len(worlds), figsize=(_panel_width(stats) * len(worlds), 3.8), squeeze=False,
+                             layout="constrained")
     for ax, w in zip(axes[0], worlds):
         ps = _order(stats[w])
         rate = np.array([100 * stats[w][p]["success_rate"] for p in ps])
@@ -286,7 +310,7 @@ def _success_plot(path, records, stats):
         err = np.maximum(0.0, [rate - ci[:, 0], ci[:, 1] - rate])  # the interval holds the rate
         x = np.arange(len(ps))
         ax.bar(x, rate, yerr=err, capsize=4, color=["tab:green" if p == "m3p" else "tab:blue" for p in ps], alpha=0.8)
-        ax.set_xticks(x, [f"{p}\nn={stats[w][p]['episodes']}" for p in ps], rotation=20, ha="right", fontsize=7)
+        ax.set_xticks(x, [_tick(p, stats[w][p]["episodes"]) for p in ps], fontsize=7)
         ax.set_ylim(0, 105)
         ax.set_title(f"{world_title(w)}: success (95% Wilson)", fontsize=10)
         ax.set_ylabel("% of episodes")
@@ -298,7 +322,8 @@ def _time_plot(path, records, stats):
     """Time to localize of the successes, per planner, beside the oracle bound of the same seeds."""
     plt = _pyplot()
     worlds = list(stats)
-    fig, axes = plt.subplots(1, len(worlds), figsize=(4.8 * len(worlds), 3.8), squeeze=False, layout="constrained")
+    fig, axes = plt.subplots(1, len(worlds), figsize=(_panel_width(stats) * len(worlds), 3.8), squeeze=False,
+                             layout="constrained")
     for ax, w in zip(axes[0], worlds):
         ps = _order(stats[w])
         data = [[r["time_to_localize_s"] for r in records if r["world"] == w and label(r) == p and success(r)]
@@ -313,8 +338,7 @@ def _time_plot(path, records, stats):
             bp = ax.boxplot([data[i] for i in pos], positions=pos, widths=0.6, showfliers=True, patch_artist=True)
             for i, box in zip(pos, bp["boxes"]):
                 box.set_facecolor("0.85" if i == 0 else ("#b7e4b7" if names[i] == "m3p" else "#c6dbef"))
-        ax.set_xticks(range(len(names)), [f"{n}\nn={len(d)}" for n, d in zip(names, data)], rotation=20,
-                      ha="right", fontsize=7)
+        ax.set_xticks(range(len(names)), [_tick(n, len(d)) for n, d in zip(names, data)], fontsize=7)
         ax.set_title(f"{world_title(w)}: time to localize (successes)", fontsize=10)
         ax.set_ylabel("simulated s")
     fig.savefig(path, dpi=110)
@@ -323,18 +347,20 @@ def _time_plot(path, records, stats):
 
 def _planning_time_plot(path, records, stats):
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6, 4), layout="constrained")
-    for p in _order({label(r) for r in records}):
+    labels = _order({label(r) for r in records})
+    tall = any(" (" in p for p in labels)
+    fig, ax = plt.subplots(figsize=(9 if tall else 6, 4), layout="constrained")
+    for p in labels:
         pts = np.array([x for r in records if label(r) == p for x in r.get("replan_detail", [])], dtype=float)
         if len(pts):
-            ax.scatter(pts[:, 0], np.maximum(pts[:, 1], 1e-4), s=8, alpha=0.5, label=f"{p} (n={len(pts)})")
+            ax.scatter(pts[:, 0], np.maximum(pts[:, 1], 1e-4), s=8, alpha=0.5, label=_legend_text(p, len(pts)))
     ax.set_yscale("log")
     ax.set_xlabel("modes at replan")
     ax.set_ylabel("replan wall time, s (log)")
     ax.set_title("planning time against number of modes: "
                  + ", ".join(world_title(w) for w in stats), fontsize=9)
     if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0)) if tall else ax.legend(fontsize=7)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
