@@ -28,6 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .belief import MultiHypothesisTracker
+from .belief.calibration import TemperCalibration
 from .belief.consistency import KidnapDetector
 from .belief.initial import dense_prior
 from .config import Config
@@ -136,6 +137,10 @@ class LocalizationAgent:
         self._init = None
         self._last_cmd = np.zeros(2)
         self.detector = KidnapDetector(self.config.detector)
+        # the temper of this agent's scans and rollouts: the configuration's, or calibrated
+        # from the scans (m3p.belief.calibration), set on the shared tracker before each use
+        tc = self.config.tracker
+        self._calibration = TemperCalibration(tc) if tc.temper_model == "calibrated" else None
         if _log:
             self._event("reset")
 
@@ -187,6 +192,7 @@ class LocalizationAgent:
         (default: the agent's last command)."""
         det = self._detections(detections)
         u, dt = self._odometry(odometry)
+        self._own_temper()
         if not isinstance(bumped, (bool, np.bool_)):
             raise ValueError(f"bumped must be True or False, got {bumped!r}")
         if commanded is not None:
@@ -312,6 +318,8 @@ class LocalizationAgent:
             self.policy = BumpRecovery(self._last_cmd, self.world.motion, wedged=wedged)
             self._event("bump", command=self._last_cmd.copy())
         self.belief, info = self._advance(u, dt, det)
+        if self._calibration is not None:
+            self.tracker.temper = self._calibration.update(info)
         if info.pruned:
             self._event("prune", ids=info.pruned, modes=len(self.belief))
         if info.merged:
@@ -326,6 +334,15 @@ class LocalizationAgent:
         self._set_phase()
         return True
 
+    @property
+    def temper(self) -> float:
+        """The exponent on the next scan's likelihood (and the planner's rollouts')."""
+        return self._calibration.temper if self._calibration is not None else self.config.tracker.likelihood_temper
+
+    def _own_temper(self):
+        """The shared tracker takes this agent's temper (agents of one context take turns)."""
+        self.tracker.temper = None if self._calibration is None else self._calibration.temper
+
     def decide(self) -> Command:
         """The second half of :meth:`step`: the planner's command for the current belief
         (replanning where Alg. 1's break conditions say so). Localized: a stop, or the
@@ -335,6 +352,7 @@ class LocalizationAgent:
         if self.phase == LOCALIZED and self._errands is None:
             return Command(0.0, 0.0)
         planner, rng = (self._errands, self._errand_rng) if self.phase == LOCALIZED else (self.planner, self._rng)
+        self._own_temper()
         b = self.belief
         reason = planner.needs_replan(self.policy, b, self._ids_at_plan, check_collision=not self._collision_plan,
                                       planned_ids=self._planned_ids)

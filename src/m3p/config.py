@@ -132,6 +132,13 @@ class TrackerConfig(_Validated):
     # occlusion test misses. Measured on maze seeds 0:50 (README): 1.0 and 0.5 lose 2 of 50
     # episodes for the entropy baseline, 0.3 none.
     likelihood_temper: float = 0.3
+    # "fixed": likelihood_temper at every scan; "calibrated": the temper follows how often the
+    # scans surprise the model, from likelihood_temper (its floor) to 1 (m3p.belief.calibration:
+    # the share of evidence the best mode cannot explain against 1 - p_detect, its counts
+    # decaying by calibration_decay a scan from calibration_prior items at the floor's rate)
+    temper_model: str = "fixed"
+    calibration_decay: float = 0.97
+    calibration_prior: float = 20.0
     # how a missed prediction is charged: "conditioned" (the mode is conditioned on not seeing
     # it, its Gaussian truncated at the limiting edge, and charged the miss's probability: a
     # repeat from the same view costs almost nothing), "new_information" (only what a miss adds
@@ -172,6 +179,8 @@ class TrackerConfig(_Validated):
         "edge_bearing": dict(lo=0),
         "edge_occlusion": dict(lo=0),
         "likelihood_temper": dict(lo=0, lo_open=True, hi=1),
+        "calibration_decay": dict(lo=0, hi=1, lo_open=True, hi_open=True),
+        "calibration_prior": dict(lo=0, lo_open=True),
         "miss_new_view": dict(lo=0),
         "merge_mahalanobis": dict(lo=0),
         "localized_weight": dict(lo=0.5, hi=1, hi_open=True),
@@ -182,6 +191,8 @@ class TrackerConfig(_Validated):
     }
 
     def _extra_checks(self):
+        if self.temper_model not in ("fixed", "calibrated"):
+            raise ConfigError(f"tracker.temper_model must be 'fixed' or 'calibrated', got {self.temper_model!r}")
         if self.weight_model not in ("detection", "paper"):
             raise ConfigError(f"tracker.weight_model must be 'detection' or 'paper', got {self.weight_model!r}")
         if self.miss_charge not in ("every_scan", "new_information", "conditioned"):

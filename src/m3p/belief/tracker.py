@@ -67,12 +67,20 @@ class MultiHypothesisTracker:
         self.use_kernel = jit_available()  # the compiled measurement update (m3p.belief.ekf_kernel)
         libm.load()  # the numpy paths' C library functions, built before any step needs them
         self._fused = None  # the fused step's constants (m3p.belief.step_kernel), gathered at its first use
+        # the exponent of a step given none, where it is not cfg.likelihood_temper: set by the agent
+        # that owns this tracker from its calibration (m3p.belief.calibration), read by the rollouts too
+        self.temper: float | None = None
+
+    @property
+    def current_temper(self) -> float:
+        """The exponent on a scan's likelihood of a step given none."""
+        return self.cfg.likelihood_temper if self.temper is None else self.temper
 
     # --------------------------------------------------------------- single belief
     def step(self, belief: GaussianMixtureBelief, u, det: Detections, merge: bool = True,
              temper: float | None = None, dt: float | None = None):
         """Predict with control u (2,) held for ``dt`` s (default: the motion model's dt),
-        update with one scan; prune and merge. ``temper`` overrides cfg.likelihood_temper.
+        update with one scan; prune and merge. ``temper`` overrides :attr:`current_temper`.
         Returns (new belief, StepInfo)."""
         M = len(belief)
         misses = None
@@ -208,7 +216,7 @@ class MultiHypothesisTracker:
         cfg = self.cfg
         B, M = log_w.shape
         dt = self.motion.dt if dt is None else dt
-        temper = cfg.likelihood_temper if temper is None else temper
+        temper = self.current_temper if temper is None else temper
         if self._fuses():
             out = step_kernel.step(self._fused, means, covs, log_w, beta, alive, u, det_ids, det_z, temper, dt,
                                    misses, finish)

@@ -28,9 +28,11 @@ from ..jit import available as jit_available, njit
 from .infogain import Evaluation, objective_score, same_history, weight_entropy
 
 
-def scans_to_prune(tracker_cfg) -> int:
-    """Scans of a missed landmark that take a mode of equal weight below delta_w."""
-    per_scan = -tracker_cfg.likelihood_temper * math.log1p(-tracker_cfg.p_detect)
+def scans_to_prune(tracker_cfg, temper: float | None = None) -> int:
+    """Scans of a missed landmark that take a mode of equal weight below delta_w (under
+    ``temper``, default the configuration's)."""
+    temper = tracker_cfg.likelihood_temper if temper is None else temper
+    per_scan = -temper * math.log1p(-tracker_cfg.p_detect)
     return max(1, math.ceil(-math.log(tracker_cfg.delta_w) / per_scan))
 
 
@@ -46,7 +48,7 @@ def estimate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     needed, tally = (_needed_kernel, _tally_kernel) if use_kernel else (_needed, _tally)
     M, C = len(belief), len(cand_modes)
     motion, dt = tracker.motion, tracker.motion.dt
-    K = scans_to_prune(tracker.cfg)
+    K = scans_to_prune(tracker.cfg, tracker.current_temper)
     own = np.asarray(cand_modes)
     keys = _id_keys(sensor)
     x_own = belief.means[own].copy()
