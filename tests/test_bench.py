@@ -204,6 +204,9 @@ def test_parameters_of_a_config_file_are_part_of_an_episodes_identity(tmp_path):
     assert full[0]["replans"] == ep.summary["replans"]
     labels = set(write_report(tmp_path).stats[WORLD])
     assert labels == {"m3p", "m3p (planner.local_motions=true, tracker.likelihood_temper=1)"}
+    with pytest.raises(ConfigError, match="settings: config: planner.lookahed: unknown parameter"):
+        run_bench([WORLD], ["m3p"], [1], tmp_path, settings={"config": {"planner": {"lookahed": 0.2}}}, progress=False)
+    assert len(read_episodes(tmp_path / "episodes.jsonl")) == 2  # refused before any episode ran
 
 
 @pytest.mark.parametrize("text,expect", [

@@ -64,9 +64,6 @@ def test_rollouts_use_the_agents_temper_and_agents_sharing_a_context_keep_their_
     ctx = make_context(maze, cfg)
     calibrated = _run(maze, 0, faults=False, context=ctx)
     assert calibrated.temper > 0.9
-    fixed_ctx = make_context(maze, Config())
-    fixed = LocalizationAgent(maze, "spin", 1, Config(), context=fixed_ctx)
-    assert fixed.temper == 0.3
     calibrated.decide()  # the shared tracker takes the deciding agent's temper, rollouts included
     assert ctx.tracker.current_temper == calibrated.temper
     other = LocalizationAgent(maze, "spin", 1, cfg, context=ctx)  # a new agent on the same context

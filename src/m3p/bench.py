@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .config import Config
 from .config_file import canonical, with_overrides
 from .errors import ConfigError, M3PError
 
@@ -185,6 +186,7 @@ def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor:
     if unknown:
         raise ConfigError(f"settings: unknown keys {unknown}")
     settings = {**DEFAULTS, **(settings or {})}
+    with_overrides(Config(), settings["config"] or {}, "settings: config")  # bad parameters fail here, before any work
     fkey = settings_key(settings)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "episodes.jsonl"

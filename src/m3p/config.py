@@ -307,6 +307,9 @@ class GraphConfig(_Validated):
     RANGES = {"n_nodes": dict(lo=2, integer=True), "seed": dict(lo=0, integer=True)}
 
 
+OBJECTIVES = ("gain", "rate", "entropy_rate")  # PlannerConfig.objective (m3p.planning.infogain.objective_score)
+
+
 @dataclass(frozen=True)
 class PlannerConfig(_Validated):
     """M3P online phase (paper IV-B, Alg. 1, Alg. 2) and the paper's table of parameters."""
@@ -381,8 +384,8 @@ class PlannerConfig(_Validated):
     def _extra_checks(self):
         if not isinstance(self.local_motions, bool):
             raise ConfigError(f"planner.local_motions must be true or false, got {self.local_motions!r}")
-        if self.objective not in ("gain", "rate", "entropy_rate"):
-            raise ConfigError(f"planner.objective must be 'gain', 'rate' or 'entropy_rate', got {self.objective!r}")
+        if self.objective not in OBJECTIVES:
+            raise ConfigError(f"planner.objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
 
 
 @dataclass(frozen=True)

@@ -69,16 +69,23 @@ def _section(obj, section: str, values: dict, source: str):
         if (section, key) in BY_OPTION:
             raise ConfigError(f"{source}: {section}.{key}: set by the option {BY_OPTION[section, key]}")
         default = known[key]
-        ok = (isinstance(value, bool) if isinstance(default, bool)
-              else isinstance(value, (int, float)) and not isinstance(value, bool) if isinstance(default, float)
-              else isinstance(value, type(default)) and not isinstance(value, bool))
-        if not ok:
+        if not _fits(value, default):
             raise ConfigError(f"{source}: {section}.{key}: must be {_KIND.get(type(default), 'a ' + type(default).__name__)}, "
                               f"got {value!r}")
     try:
         return dataclasses.replace(obj, **values)
     except ConfigError as e:
         raise ConfigError(f"{source}: {e}") from None
+
+
+def _fits(value, default) -> bool:
+    """Whether ``value`` has the type of ``default`` (an integer passes for a float; a bool
+    only for a bool)."""
+    if isinstance(default, bool) or isinstance(value, bool):
+        return isinstance(default, bool) and isinstance(value, bool)
+    if isinstance(default, float):
+        return isinstance(value, (int, float))
+    return isinstance(value, type(default))
 
 
 def canonical(overrides: dict | None) -> str | None:

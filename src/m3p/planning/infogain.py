@@ -21,8 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
-OBJECTIVES = ("gain", "rate", "entropy_rate")
+from ..config import OBJECTIVES
 
 
 @dataclass
