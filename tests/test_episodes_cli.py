@@ -151,6 +151,8 @@ def test_bad_worlds_exit_2_with_a_clear_line(tmp_path, name):
     (["run", "maze", "--config", "/nonexistent/params.yaml"], "/nonexistent/params.yaml: cannot read"),
     (["bench", "maze", "--seeds", "0:1", "--config", "/nonexistent/params.yaml", "--out", "/tmp/m3p-bad-bench"],
      "/nonexistent/params.yaml: cannot read"),
+    (["perf", "--config", "/nonexistent/params.yaml"], "/nonexistent/params.yaml: cannot read"),
+    (["perf", "--scaling", "--config", "docs/configs/calibrated.yaml"], "--config: not with --scaling"),
 ])
 def test_bad_options_exit_2(args, expect):
     r = _cli(*args)
@@ -167,3 +169,26 @@ def test_run_starts_at_the_worlds_start_pose_unless_a_seed_or_a_pose_is_given():
     seeded = json.loads(_cli("run", "four-rooms", "--seed", "0", "--max-time", "0.5", "--json").stdout)
     assert np.allclose(plain["true_start"], start, atol=1e-6)
     assert not np.allclose(seeded["true_start"], start, atol=1e-3)
+
+
+def test_perf_measures_with_the_parameters_of_a_config_file(tmp_path, monkeypatch, capsys):
+    import m3p.cli
+    import m3p.perf
+
+    seen = {}
+
+    def fake_run_perf(repeats, log, config=None):
+        seen["config"] = config
+        return {"replan_maze_8_modes_s": 0.1}
+
+    monkeypatch.setattr(m3p.perf, "run_perf", fake_run_perf)
+    f = tmp_path / "params.yaml"
+    f.write_text("planner: {objective: entropy_rate}\ntracker: {temper_model: calibrated}\n")
+    assert m3p.cli._dispatch(m3p.cli.build_parser().parse_args(["perf", "--json", "--config", str(f)])) == 0
+    assert seen["config"].planner.objective == "entropy_rate"
+    assert seen["config"].tracker.temper_model == "calibrated"
+    assert seen["config"].tracker.likelihood_temper == m3p.config.TrackerConfig().likelihood_temper
+    out = json.loads(capsys.readouterr().out)
+    assert out["config"] == {"planner": {"objective": "entropy_rate"}, "tracker": {"temper_model": "calibrated"}}
+    assert m3p.cli._dispatch(m3p.cli.build_parser().parse_args(["perf", "--json"])) == 0
+    assert seen["config"] is None and "config" not in json.loads(capsys.readouterr().out)

@@ -4,7 +4,7 @@
                 [--p-miss P] [--false-positive-rate R] [--noise-scale K]
                 [--kidnap-at T --kidnap-to X Y THETA] [--out DIR] [--json] [--no-animation]
   m3p demo      the maze from the authors' kidnapped pose (3.4, 0.6, -1.57), figures in runs/demo
-  m3p worlds | m3p show WORLD --out FILE.png | m3p perf [--json] [--scaling]
+  m3p worlds | m3p show WORLD --out FILE.png | m3p perf [--json] [--config FILE] [--scaling]
 
 Exit status: 0 for a completed episode (localized or not), 2 for bad input, with a short
 message whose last line names the file, field and problem.
@@ -227,6 +227,9 @@ def build_parser():
     f.add_argument("--scaling", action="store_true",
                    help="instead: replan time and memory against live modes (8-512) and initialization time "
                         "against free area (10-1,000 m^2), each point once in a fresh process (about 10 min)")
+    f.add_argument("--config", type=Path, metavar="FILE",
+                   help="parameters from a YAML or JSON file, as for run and bench: what they cost on the same "
+                        "beliefs (not with --scaling)")
     return p
 
 
@@ -271,15 +274,23 @@ def _dispatch(args):
         print(f"wrote {args.out}")
         return 0
     if args.cmd == "perf" and args.scaling:
+        if args.config:
+            raise ConfigError("--config: not with --scaling (its points run on the defaults)")
         from .scaling import run_scaling, scaling_markdown
 
         res = run_scaling(log=lambda s: print(s, file=sys.stderr, flush=True))
         print(json.dumps(res) if args.json else scaling_markdown(res))
         return 0
     if args.cmd == "perf":
+        from .config import Config
         from .perf import run_perf
 
-        res = run_perf(repeats=max(1, args.repeats), log=lambda s: print(s, file=sys.stderr, flush=True))
+        overrides = read_overrides(args.config) if args.config else None
+        config = with_overrides(Config(), overrides, str(args.config)) if overrides else None
+        res = run_perf(repeats=max(1, args.repeats), log=lambda s: print(s, file=sys.stderr, flush=True),
+                       config=config)
+        if overrides:
+            res["config"] = overrides
         print(json.dumps(res, indent=None if args.json else 2))
         return 0
     if args.cmd == "bench":

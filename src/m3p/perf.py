@@ -60,7 +60,9 @@ def _agent_cycles(agent, env, steps: int):
     return replan, track
 
 
-def run_perf(repeats: int = 3, log=lambda s: None) -> dict:
+def run_perf(repeats: int = 3, log=lambda s: None, config=None) -> dict:
+    """The figures, with ``config`` (a :class:`m3p.config.Config`; default the defaults): the
+    cost of a setting (``m3p perf --config FILE``) on the same beliefs as the defaults'."""
     from .agent import make_context
     from .belief import GaussianMixtureBelief
     from .config import Config, GraphConfig
@@ -69,7 +71,7 @@ def run_perf(repeats: int = 3, log=lambda s: None) -> dict:
     from .sim import EpisodeOptions, run_episode
     from .world import load_world
 
-    cfg = Config()
+    cfg = config or Config()
     world = load_world("maze")
     res = {"repeats": repeats}
     truth = np.array([0.38, 3.1, 1.57])
@@ -118,7 +120,7 @@ def run_perf(repeats: int = 3, log=lambda s: None) -> dict:
         ratios.append(ep.summary["wall_s"] / max(ep.summary["sim_time_s"], 1e-9))
     res["episode_maze_wall_over_sim"] = float(np.median(ratios))
     log(f"episode_maze_wall_over_sim {res['episode_maze_wall_over_sim']:.3f}")
-    res.update(_building_scale(log, repeats))
+    res.update(_building_scale(log, repeats, cfg))
     return res
 
 
@@ -132,7 +134,7 @@ def _first_replans(ctx, belief, repeats):
     return float(np.median([d.wall_s for d in ds])), ds[-1]
 
 
-def _building_scale(log, repeats: int = 1) -> dict:
+def _building_scale(log, repeats: int = 1, cfg=None) -> dict:
     """Building scale: rooms --rows 8 --cols 8 (64 identical rooms, 10 x 15 m): the
     initialization from its start pose (once) and the first replan at the belief it leaves;
     and a replan at 144 live modes (rooms 12 x 12, one mode per room at the same place in
@@ -143,7 +145,7 @@ def _building_scale(log, repeats: int = 1) -> dict:
     from .world.generate import rooms_world
     from .world.loader import world_from_dict
 
-    cfg, res = Config(), {}
+    cfg, res = cfg or Config(), {}
     w64 = world_from_dict(rooms_world(8, 8, seed=0), source="rooms-8x8")
     ctx = make_context(w64, cfg)
     ctx.graph
