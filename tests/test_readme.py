@@ -47,3 +47,16 @@ def test_the_readme_parameters_example_is_the_committed_config_and_is_accepted()
     assert block == body
     cfg = with_overrides(Config(), read_overrides(path))
     assert cfg.tracker.likelihood_temper == 1.0 and cfg.planner.objective == "entropy_rate" and cfg.planner.local_motions
+
+
+def test_every_committed_config_file_is_accepted_and_named_in_the_results():
+    from m3p.config import Config
+    from m3p.config_file import read_overrides, with_overrides
+
+    results = (ROOT / "docs" / "results.md").read_text()
+    files = sorted((ROOT / "docs" / "configs").glob("*.yaml"))
+    assert len(files) >= 3
+    for path in files:
+        overrides = read_overrides(path)
+        assert overrides and with_overrides(Config(), overrides) != Config(), path
+        assert f"docs/configs/{path.name}" in results, f"{path.name} is not in docs/results.md"
