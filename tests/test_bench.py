@@ -91,6 +91,22 @@ def test_redrawing_a_report_keeps_the_command_that_made_it(tmp_path):
     assert "Command:" not in (tmp_path / "report.md").read_text()
 
 
+def test_a_report_names_every_command_that_added_episodes_to_its_directory(tmp_path):
+    recs = _records("w", "m3p", True)
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    first = "m3p bench w --planners m3p --seeds 0:4 --out d"
+    faults = "m3p bench w --planners m3p --seeds 0:4 --p-miss 0.2 --out d"
+    write_report(tmp_path, command=first)
+    write_report(tmp_path, command=faults, add_to_previous=True)
+    write_report(tmp_path, command=first, add_to_previous=True)  # resumed: named once
+    write_report(tmp_path)  # redrawn by `m3p report DIR`
+    md = (tmp_path / "report.md").read_text()
+    assert f"Commands:\n\n```\n{first}\n{faults}\n```" in md
+    assert faults in (tmp_path / "report.html").read_text()
+    write_report(tmp_path, command=faults)  # a directory that had no episodes: its own command only
+    assert f"Command:\n\n```\n{faults}\n```" in (tmp_path / "report.md").read_text()
+
+
 def test_a_failing_figure_costs_neither_the_report_nor_the_episodes(tmp_path, monkeypatch, capsys):
     from m3p import cli, report
 
@@ -277,3 +293,27 @@ def test_baselines_run_and_never_leave_the_free_space_for_long(maze, cfg, planne
     assert s["planner"] == planner and s["replans"] >= 1
     assert s["oracle_time_s"] is None or s["oracle_time_s"] > 0
     assert s["collisions"] <= 5
+
+
+def test_the_bench_command_adds_its_command_to_a_directory_that_had_episodes(tmp_path):
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = Path(sys.executable).with_name("m3p")
+    exe = str(exe) if exe.exists() else shutil.which("m3p")
+    assert exe, "the m3p entry point is not installed"
+    out = tmp_path / "b"
+    cmds = [[exe, "bench", "four-rooms", "--planners", "spin", "--seeds", s, "--max-time", "0.5", "--workers", "1",
+             "--out", str(out)] for s in ("0:1", "1:2")]
+    for c in cmds:
+        r = subprocess.run(c, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+    md = (out / "report.md").read_text()
+    assert "Commands:" in md and "--seeds 0:1" in md and "--seeds 1:2" in md
+    (out / "episodes.jsonl").unlink()  # a fresh start in the same directory
+    r = subprocess.run(cmds[1], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    md = (out / "report.md").read_text()
+    assert "Command:" in md and "--seeds 0:1" not in md and "--seeds 1:2" in md

@@ -301,6 +301,7 @@ def _dispatch(args):
         if (args.kidnap_at is None) != (args.kidnap_to is None):
             raise ConfigError("--kidnap-at and --kidnap-to: give both or neither")
         _writable_dir(args.out)
+        had_episodes = (args.out / "episodes.jsonl").is_file() and (args.out / "episodes.jsonl").stat().st_size > 0
         recs = run_bench(args.worlds, planners, parse_seeds(args.seeds), args.out, workers=args.workers,
                          executor=args.executor, scheduler=args.scheduler, max_time=args.max_time,
                          settings=dict(p_miss=args.p_miss, false_positive_rate=args.false_positive_rate,
@@ -310,7 +311,7 @@ def _dispatch(args):
                                        config=read_overrides(args.config) if args.config else None),
                          keep_runs=args.keep_runs)
         cmd = "m3p " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("m3p") else None
-        rep = write_report(args.out, command=cmd)
+        rep = write_report(args.out, command=cmd, add_to_previous=had_episodes)
         print(json.dumps(bench_json(rep.stats)) if args.json
               else f"{len(recs)} episodes; wrote {args.out}/report.md and report.html")
         return _figure_errors(rep.figure_errors)

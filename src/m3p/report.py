@@ -120,13 +120,19 @@ class Report:
     figure_errors: list = field(default_factory=list)  # one line per figure that could not be drawn
 
 
-def write_report(directory: Path, command: str | None = None) -> Report:
+def write_report(directory: Path, command: str | None = None, add_to_previous: bool = False) -> Report:
     """report.md first, then each plot on its own: a figure that fails is named in the
-    returned ``figure_errors`` (and in report.md) and costs nothing else."""
+    returned ``figure_errors`` (and in report.md) and costs nothing else. ``command``: the
+    command that made the episodes (None: keep the earlier report's, as `m3p report DIR`
+    does); ``add_to_previous``: it added episodes to a directory that had some, so the earlier
+    report's commands are kept before it (each once)."""
     directory = Path(directory)
     records = read_episodes(directory / "episodes.jsonl")
-    if command is None:  # `m3p report DIR` redraws a benchmark's report: keep the command that made it
-        command = _previous_command(directory / "report.md")
+    previous = _previous_command(directory / "report.md")
+    if command is None:
+        command = previous
+    elif add_to_previous and previous:
+        command = previous if command in previous.split("\n") else previous + "\n" + command
     stats = summarize(records)
     lines = _report_lines(stats, records, command)
     (directory / "report.md").write_text("\n".join(lines))
@@ -195,7 +201,7 @@ def _previous_command(report_md: Path) -> str | None:
         lines = report_md.read_text().split("\n")
     except OSError:
         return None
-    if len(lines) > 4 and lines[2] == "Command:" and lines[4] == "```":
+    if len(lines) > 4 and lines[2] in ("Command:", "Commands:") and lines[4] == "```":
         end = lines.index("```", 5) if "```" in lines[5:] else None
         return "\n".join(lines[5:end]) if end else None
     return None
@@ -225,7 +231,7 @@ def _episodes(n: int) -> str:
 def _report_lines(stats, records, command):
     lines = ["# Benchmark report", ""]
     if command:
-        lines += ["Command:", "", "```", command, "```", ""]
+        lines += ["Commands:" if "\n" in command else "Command:", "", "```", command, "```", ""]
     lines += [f"{len(records)} episodes from `episodes.jsonl`. Success: localized on the correct mode "
               "(0.2 m, 0.3 rad) with no collision. Median [quartiles]; times and oracle ratios over "
               "successful episodes; the oracle is initialization plus the shortest travel to a pose that "
