@@ -301,7 +301,8 @@ def _dispatch(args):
         if (args.kidnap_at is None) != (args.kidnap_to is None):
             raise ConfigError("--kidnap-at and --kidnap-to: give both or neither")
         _writable_dir(args.out)
-        had_episodes = (args.out / "episodes.jsonl").is_file() and (args.out / "episodes.jsonl").stat().st_size > 0
+        episodes = args.out / "episodes.jsonl"
+        had_episodes = episodes.is_file() and episodes.stat().st_size > 0  # then its report's commands are kept
         recs = run_bench(args.worlds, planners, parse_seeds(args.seeds), args.out, workers=args.workers,
                          executor=args.executor, scheduler=args.scheduler, max_time=args.max_time,
                          settings=dict(p_miss=args.p_miss, false_positive_rate=args.false_positive_rate,

@@ -128,7 +128,7 @@ def write_report(directory: Path, command: str | None = None, add_to_previous: b
     report's commands are kept before it (each once)."""
     directory = Path(directory)
     records = read_episodes(directory / "episodes.jsonl")
-    previous = _previous_command(directory / "report.md")
+    previous = _previous_commands(directory / "report.md")
     if command is None:
         command = previous
     elif add_to_previous and previous:
@@ -195,8 +195,9 @@ def _report_html(directory, stats, records, command) -> str:
     return "\n".join(out)
 
 
-def _previous_command(report_md: Path) -> str | None:
-    """The command block of an earlier report.md (as :func:`_report_lines` writes it), or None."""
+def _previous_commands(report_md: Path) -> str | None:
+    """The command block of an earlier report.md (as :func:`_report_lines` writes it: one
+    command a line), or None."""
     try:
         lines = report_md.read_text().split("\n")
     except OSError:
