@@ -76,7 +76,7 @@ def test_initialization_asks_for_still_scans_then_turning_in_place(maze):
     assert cmds[0] == Command(0.0, 0.0)  # the first scans: stand still
     assert any(c.v == 0.0 and c.omega > 0.0 for c in cmds)  # seeing nothing: turn in place
     assert all(c.v == 0.0 for c in cmds[:-1])
-    assert [e["type"] for e in agent.events[:2]] == ["init_start", "init"]
+    assert [e["type"] for e in list(agent.events)[:2]] == ["init_start", "init"]
     modes = agent.modes
     assert len(modes) > 1 and modes[0].weight >= modes[-1].weight  # heaviest first
     agent.reset()

@@ -233,6 +233,10 @@ def test_parameters_of_a_config_file_are_part_of_an_episodes_identity(tmp_path):
     ("tracker: {likelihood_temper: high}", "tracker.likelihood_temper: must be a number"),
     ("tracker: {weight_model: paper}", "set by the option --weight-model"),
     ("tracker: {likelihood_temper: 2}", "tracker.likelihood_temper must be <= 1"),
+    ("tracker: {gate: chi2}", "tracker.gate: unknown parameter"),  # variants that lost are gone
+    ("planner: {objective: rate}", "planner.objective must be one of 'gain', 'entropy_rate'"),
+    ("planner: {rate_offset: 2.0}", "planner.rate_offset is used only when planner.objective is 'entropy_rate'"),
+    ("tracker: {calibration_decay: 0.9}", "tracker.calibration_decay is used only when tracker.temper_model is"),
     ("[1, 2]", "must be a mapping of sections"),
     ("planner: [1, 2", "not YAML or JSON"),
 ])
@@ -254,7 +258,9 @@ def test_dask_executor_against_a_local_cluster(tmp_path):
     assert sorted(r["planner"] for r in recs) == ["m3p", "spin"]
     assert not any("error" in r for r in recs)
     local = run_bench([WORLD], ["spin", "m3p"], [0], tmp_path / "local", max_time=10.0, progress=False)
-    key = lambda rs: sorted((r["planner"], r["correct"], r["time_to_localize_s"], r["path_length_m"]) for r in rs)
+    def key(rs):
+        return sorted((r["planner"], r["correct"], r["time_to_localize_s"], r["path_length_m"]) for r in rs)
+
     assert key(recs) == key(local)  # the same episodes wherever they run
 
 

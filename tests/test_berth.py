@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from m3p.config import Config
-from m3p.jit import available
 from m3p.planning.berth import MAX_BERTH, berth_for
 from m3p.planning.paths import FreeGrid, GridPlanner, path_length
 from m3p.world import load_world
@@ -34,7 +33,6 @@ def test_the_berth_follows_the_modes_std_rounded_up():
     assert berth_for(np.zeros((3, 3)), 0.03, 0.0) == pytest.approx(0.03)
 
 
-@pytest.mark.skipif(not available(), reason="the berth needs the compiled search")
 def test_paths_with_a_berth_keep_it_where_they_can_and_reach_what_the_margin_reaches(worlds):
     cfg = Config().planner
     zone_len = {"margin": 0.0, "berth": 0.0}
@@ -72,7 +70,6 @@ def test_paths_with_a_berth_keep_it_where_they_can_and_reach_what_the_margin_rea
     assert length["berth"] < 1.1 * length["margin"], length
 
 
-@pytest.mark.skipif(not available(), reason="the compiled search")
 def test_an_empty_zone_gives_the_search_without_one_to_the_bit():
     from m3p.planning.grid_search import goal_search
     from m3p.planning.paths import NO_ZONE
@@ -88,7 +85,6 @@ def test_an_empty_zone_gives_the_search_without_one_to_the_bit():
     np.testing.assert_array_equal(a[1], b[1])
 
 
-@pytest.mark.skipif(not available(), reason="the berth needs the compiled search")
 def test_m3ps_candidates_keep_their_modes_berth(maze):
     import copy
 

@@ -40,10 +40,10 @@ def test_the_temper_rises_to_full_strength_on_scans_as_the_model_expects_and_sta
     assert t == pytest.approx(0.05 / 0.1, rel=1e-3)
 
 
-def _run(world, seed, faults, steps=120, tracker=CALIBRATED, context=None):
+def _run(world, seed, faults, steps=120, tracker=CALIBRATED, context=None, planner="spin"):
     cfg = dataclasses.replace(Config(), tracker=tracker)
     env = SimEnv(world, seed, **(FAULTS if faults else {}))
-    agent = LocalizationAgent(world, "spin", seed, cfg, context=context)
+    agent = LocalizationAgent(world, planner, seed, cfg, context=context)
     cmd = agent.step(env.reset())
     for _ in range(steps):
         det, odom, bumped = env.step(cmd)
@@ -59,15 +59,46 @@ def test_an_agent_calibrates_its_temper_from_its_scans(maze, seed):
     assert _run(maze, seed, faults=True).temper < 0.45
 
 
-def test_rollouts_use_the_agents_temper_and_agents_sharing_a_context_keep_their_own(maze):
+def test_rollouts_use_the_agents_temper_and_agents_sharing_a_context_keep_their_own(maze, monkeypatch):
+    import m3p.planning.counting as counting
+    from m3p.belief.tracker import MultiHypothesisTracker
+
     cfg = dataclasses.replace(Config(), tracker=CALIBRATED)
     ctx = make_context(maze, cfg)
+    seen = []
+    real_step, real_scans = MultiHypothesisTracker.step_batch, counting.scans_to_prune
+
+    def step(self, *args, temper=None, **kw):
+        seen.append(temper)
+        return real_step(self, *args, temper=temper, **kw)
+
+    def scans(tracker_cfg, temper=None):
+        seen.append(temper)
+        return real_scans(tracker_cfg, temper)
+
+    monkeypatch.setattr(MultiHypothesisTracker, "step_batch", step)
+    monkeypatch.setattr(counting, "scans_to_prune", scans)  # the rollouts, exact or counted
     calibrated = _run(maze, 0, faults=False, context=ctx)
     assert calibrated.temper > 0.9
-    calibrated.decide()  # the shared tracker takes the deciding agent's temper, rollouts included
-    assert ctx.tracker.current_temper == calibrated.temper
+    asked = []
+    real_plan = calibrated.planner.plan
+    calibrated.planner.plan = lambda b, *, rng, temper=None: asked.append(temper) or real_plan(b, rng=rng, temper=temper)
+    calibrated.policy = None  # a replan now
+    calibrated.decide()
+    assert asked == [calibrated.temper]  # the agent plans with its own temper
+    from m3p.belief import GaussianMixtureBelief
+    from m3p.planning.m3p import M3PPlanner
+
+    two = GaussianMixtureBelief.uniform(maze.sample_free(2, rng=np.random.default_rng(1), margin=0.1),
+                                        np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2]))
+    seen.clear()
+    M3PPlanner(ctx).plan(two, rng=np.random.default_rng(0), temper=0.77)
+    assert seen and set(seen) == {0.77}  # and the rollouts run at it
     other = LocalizationAgent(maze, "spin", 1, cfg, context=ctx)  # a new agent on the same context
+    seen.clear()
     other.observe([])
-    assert ctx.tracker.current_temper == 0.3 == other.temper
+    assert set(seen) == {0.3} == {other.temper}
+    seen.clear()
     calibrated.observe([])
-    assert ctx.tracker.current_temper == calibrated.temper > 0.9
+    assert seen == [calibrated.temper] and calibrated.temper > 0.9
+    assert not hasattr(ctx.tracker, "temper")  # nothing of an agent's is kept in what they share

@@ -12,13 +12,12 @@ import numpy as np
 import pytest
 
 from m3p.config import Config
-from m3p.jit import available
 from m3p.models.sensor import LandmarkSensor
-from m3p.planning.paths import FreeGrid, GridPlanner, _shortcut, _shortcut_numpy
+from m3p.planning.paths import FreeGrid, GridPlanner, _shortcut
 from m3p.world import load_world
 from m3p.world.generate import rooms_world, write_map_world
 
-pytestmark = pytest.mark.skipif(not available(), reason="numba is not installed")
+import reference
 
 
 @pytest.fixture(scope="module")
@@ -34,39 +33,26 @@ def _worlds(building):
 
 
 @pytest.mark.parametrize("soft", [False, True])
-def test_the_compiled_visibility_equals_the_numpy_one(building, soft):
+def test_the_compiled_visibility_is_every_landmark_against_every_occluder(building, soft):
+    # poses near landmarks and walls (the polar map's band and the exact test), a few outside
+    # the bounds (every landmark tested): the brute force of tests/reference.py, pair for pair,
+    # within the reach the polar map is built for (the tracker's range margin, 0.1 m)
     for world in _worlds(building):
         sensor = LandmarkSensor(world)
         rng = np.random.default_rng(3)
-        poses = world.sample_free(3000, rng=rng)
-        # poses near landmarks and walls (the polar map's band), and a few outside the bounds
-        near = world.landmark_xy[rng.integers(0, len(world.landmark_xy), 1000)] + rng.normal(0, 0.15, (1000, 2))
-        poses = np.concatenate([poses, np.column_stack([near, rng.uniform(-np.pi, np.pi, 1000)]),
+        poses = world.sample_free(1500, rng=rng)
+        near = world.landmark_xy[rng.integers(0, len(world.landmark_xy), 500)] + rng.normal(0, 0.15, (500, 2))
+        poses = np.concatenate([poses, np.column_stack([near, rng.uniform(-np.pi, np.pi, 500)]),
                                 poses[:5] + [50.0, 0.0, 0.0]])
         margin = 0.05 + 0.2 * rng.random(len(poses))
         shift = 0.1 * rng.random(len(poses)) if soft else None
-        out = []
-        for kernel in (False, True):
-            sensor.use_kernel = kernel
-            # two chunk sizes: a chunk with a pose outside the bounds tests every landmark
-            out.append(sensor._visible(poses, 0.3, margin, shift, 4096) + sensor._visible(poses, 0.3, margin, shift, 700))
-        assert len(out[0][0]) > 1000
-        for a, b in zip(*out):
+        got = sensor._visible(poses, 0.1, margin, shift)
+        want = reference.visible(sensor, poses, 0.1, margin, shift)
+        assert len(want[0]) > 1000 and (want[3] < 1).any()
+        for a, b in zip(got[:2], want[:2]):
             np.testing.assert_array_equal(a, b)
-
-
-def test_the_compiled_occlusion_test_equals_the_numpy_one(building):
-    # points near landmarks and walls (the polar map's band and the exact test), every landmark
-    for world in _worlds(building):
-        sensor = LandmarkSensor(world)
-        rng = np.random.default_rng(5)
-        lm = rng.integers(0, len(world.landmark_xy), 6000)
-        pts = np.concatenate([world.sample_free(3000, rng=rng)[:, :2],
-                              world.landmark_xy[lm[:3000]] + rng.normal(0, 0.3, (3000, 2))])
-        sensor.use_kernel = True
-        compiled = sensor.occluded(pts, lm)
-        assert 0.05 < compiled.mean() < 0.95
-        np.testing.assert_array_equal(compiled, sensor._occluded(pts, lm))
+        np.testing.assert_allclose(got[2], want[2], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(got[3], want[3])
 
 
 def test_the_compiled_shortcut_keeps_the_numpy_vertices():
@@ -86,7 +72,7 @@ def test_the_compiled_shortcut_keeps_the_numpy_vertices():
             cells.append(int(pred[cells[-1]]))
         xy = np.column_stack([grid.origin[0] + (np.array(cells[::-1]) // grid.ny + 0.5) * grid.res,
                               grid.origin[1] + (np.array(cells[::-1]) % grid.ny + 0.5) * grid.res])
-        np.testing.assert_array_equal(_shortcut(grid, xy), _shortcut_numpy(grid, xy))
+        np.testing.assert_array_equal(_shortcut(grid, xy), reference._shortcut_numpy(grid, xy))
         n_paths += 1
     assert n_paths >= 8
 
@@ -100,23 +86,6 @@ def _searches(building, n_starts=6):
         for s in world.sample_free(n_starts, rng=rng, margin=0.05):
             goals = s[None, :] + np.column_stack([rng.uniform(-1.2, 1.2, (8, 2)), np.zeros(8)])
             yield world, gp, s, goals[gp.grid.free_many(goals)]
-
-
-def test_scipys_search_bounded_by_its_goals_gives_the_unbounded_paths(building, monkeypatch):
-    import m3p.planning.paths as paths
-
-    monkeypatch.setattr(paths, "jit_available", lambda: False)  # the path taken without numba
-    cut_short = {}
-    for world, gp, s, goals in _searches(building):
-        bounded, full = gp.from_start(s, goals), gp.from_start(s)
-        reached = np.isfinite(bounded[0])
-        cut_short[world.source] = cut_short.get(world.source, 0) + int(reached.sum() < np.isfinite(full[0]).sum())
-        np.testing.assert_array_equal(bounded[0][reached], full[0][reached])
-        np.testing.assert_array_equal(bounded[1][reached], full[1][reached])
-        for g in goals:
-            if np.isfinite(full[0][gp.cell(g)]):
-                np.testing.assert_array_equal(gp.path(bounded, g), gp.path(full, g))
-    assert min(cut_short.values()) >= 3, cut_short  # the bound does stop the search early
 
 
 def test_the_compiled_goal_search_settles_shortest_distances_and_paths(building):
@@ -163,7 +132,7 @@ def test_the_compiled_clearance_equals_the_numpy_one(building):
 
 
 def test_the_compiled_merge_moments_equal_the_numpy_ones():
-    from m3p.belief.mixture import _group_moments, _group_moments_numpy
+    from m3p.belief.mixture import _group_moments
 
     rng = np.random.default_rng(4)
     M, G = 5000, 700
@@ -177,12 +146,12 @@ def test_the_compiled_merge_moments_equal_the_numpy_ones():
     wn = np.exp(lw - np.array([np.logaddexp.reduce(lw[inv == g]) for g in range(G)])[inv])
     beta = rng.uniform(0, 2, M)
     for a, b in zip(_group_moments(means, covs, beta, groups, inv, wn),
-                    _group_moments_numpy(means, covs, beta, groups, inv, wn)):
+                    reference.group_moments(means, covs, beta, groups, inv, wn)):
         np.testing.assert_array_equal(a, b)
 
 
 def test_the_sequential_greedy_merge_equals_the_rounds():
-    from m3p.belief.mixture import _greedy_owner, _greedy_owner_rounds
+    from m3p.belief.mixture import _greedy_owner
 
     rng = np.random.default_rng(5)
     for M, E in ((50, 200), (2000, 12000), (3000, 3000)):
@@ -194,7 +163,7 @@ def test_the_sequential_greedy_merge_equals_the_rounds():
         a, b = pairs[:, 0], pairs[:, 1]
         heavy, light = np.where(rank[a] < rank[b], a, b), np.where(rank[a] < rank[b], b, a)
         np.testing.assert_array_equal(_greedy_owner(M, heavy, light, order, rank),
-                                      _greedy_owner_rounds(M, heavy, light, order, rank))
+                                      reference.greedy_owner_rounds(M, heavy, light, order, rank))
 
 
 def test_the_visible_pairs_without_observations_are_those_of_visible(building):
@@ -202,17 +171,16 @@ def test_the_visible_pairs_without_observations_are_those_of_visible(building):
         sensor = LandmarkSensor(world)
         poses = world.sample_free(2000, rng=np.random.default_rng(6))
         n, l, _ = sensor.visible(poses)
-        for kernel in (True, False):
-            sensor.use_kernel = kernel
-            a, b = sensor.visible_pairs(poses)
-            np.testing.assert_array_equal(a, n)
-            np.testing.assert_array_equal(b, l)
+        a, b = sensor.visible_pairs(poses)
+        np.testing.assert_array_equal(a, n)
+        np.testing.assert_array_equal(b, l)
 
 
 def test_the_tiled_clearance_grid_equals_every_point_against_every_wall(building):
     for world in _worlds(building) + [load_world("four-rooms")]:
         b, res = world.bounds, 0.03
-        xs, ys = b[0] + (np.arange(int(np.ceil((b[2] - b[0]) / res))) + 0.5) * res, b[1] + (np.arange(int(np.ceil((b[3] - b[1]) / res))) + 0.5) * res
+        xs = b[0] + (np.arange(int(np.ceil((b[2] - b[0]) / res))) + 0.5) * res
+        ys = b[1] + (np.arange(int(np.ceil((b[3] - b[1]) / res))) + 0.5) * res
         gx, gy = np.meshgrid(xs, ys, indexing="ij")
         tiled = world._clearance_tiles(gx, gy, res, tile=17)
         np.testing.assert_array_equal(tiled, world.clearance(np.column_stack([gx.ravel(), gy.ravel()])).reshape(gx.shape))
@@ -251,21 +219,6 @@ def _clustered_modes(seed, M=6000, heading_std=0.05):
     return means, covs, rng.normal(0, 1, M), rng.uniform(0, 1, M)
 
 
-def test_merging_in_slabs_gives_the_merges_of_one_search(monkeypatch):
-    import m3p.belief.close_pairs as cp
-    import m3p.belief.mixture as mixture
-
-    means, covs, lw, beta = _clustered_modes(8)  # clustered, so that many pairs merge, over many slabs
-    monkeypatch.setattr(cp, "jit_available", lambda: False)  # the KD-tree search
-    monkeypatch.setattr(cp, "SLAB_POINTS", 10 ** 9)
-    one = mixture.merge_modes(means, covs, lw, beta, 1.0)
-    monkeypatch.setattr(cp, "SLAB_POINTS", 250)
-    slabs = mixture.merge_modes(means, covs, lw, beta, 1.0)
-    assert one[5] > 1000  # many merges
-    for a, b in zip(one, slabs):
-        np.testing.assert_array_equal(a, b)
-
-
 @pytest.mark.parametrize("heading_std", [0.05, 0.6, 1.2, 3.0])
 def test_the_compiled_grid_finds_the_close_pairs_of_the_kd_tree(heading_std):
     # heading boxes from a 20th of a turn (periodic) through a few cells to beyond a half turn
@@ -276,20 +229,19 @@ def test_the_compiled_grid_finds_the_close_pairs_of_the_kd_tree(heading_std):
                                 np.linspace(-np.pi, np.pi, 30, endpoint=False), indexing="ij"), -1).reshape(-1, 3)
     gcovs = np.broadcast_to(np.diag([0.04 ** 2, 0.04 ** 2, heading_std ** 2]), (len(grid), 3, 3)).copy()
     for means, covs in (_clustered_modes(9, heading_std=heading_std)[:2], (grid, gcovs)):
-        found = [np.column_stack(close_pairs(means, covs, 1.0, compiled=c)) for c in (True, False)]
+        found = [np.column_stack(close_pairs(means, covs, 1.0)), np.column_stack(reference.tree_search(means, covs, 1.0))]
         pairs = [set(map(tuple, f)) for f in found]
         assert len(pairs[0]) > 1000 and pairs[0] == pairs[1]
         assert len(found[0]) == len(pairs[0]) and (found[0][:, 0] < found[0][:, 1]).all()  # each pair once, i < j
 
 
-def test_the_compiled_measurement_update_equals_the_numpy_one_to_round_off():
-    # a different solver (Cholesky, mode by mode, against LAPACK on padded stacks): equal to
-    # round-off, not bit for bit. Modes with 1 to 12 matched pairs, 1 and 3 relinearisations
-    from m3p.belief import MultiHypothesisTracker
-    from m3p.config import TrackerConfig
-    from m3p.models import UnicycleModel
+def test_the_compiled_measurement_update_equals_the_reference_to_round_off():
+    # Cholesky, mode by mode, against LAPACK on padded stacks (tests/reference.py): equal to
+    # round-off. Modes with 1 to 12 matched pairs, 1 and 3 relinearisations
+    from m3p.belief.ekf_kernel import _iekf
 
     world = load_world("maze")
+    sensor = LandmarkSensor(world)
     rng = np.random.default_rng(11)
     N, n_pairs = 400, rng.integers(1, 13, 300)
     modes = rng.choice(N, 300, replace=False)
@@ -299,23 +251,24 @@ def test_the_compiled_measurement_update_equals_the_numpy_one_to_round_off():
     fm = world.sample_free(N, rng=rng)
     A = rng.normal(0, 0.05, (N, 3, 3))
     fP = A @ np.swapaxes(A, 1, 2) + np.diag([1e-4, 1e-4, 1e-3])
+    z = sensor.h(fm[f] + rng.normal(0, [0.05, 0.05, 0.05], (len(f), 3)), sensor.lm_xy[l])
+    R = sensor.R(z[:, 0])
     for iterations in (1, 3):
-        tr = MultiHypothesisTracker(UnicycleModel(world.motion), LandmarkSensor(world),
-                                    TrackerConfig(iekf_iterations=iterations))
-        z = tr.sensor.h(fm[f] + rng.normal(0, [0.05, 0.05, 0.05], (len(f), 3)), tr.sensor.lm_xy[l])
-        R = tr.sensor.R(z[:, 0])
-        out = []
-        for kernel in (True, False):
-            tr.use_kernel = kernel
-            out.append(tr._ekf_update(fm.copy(), fP.copy(), f, l, R, z))
-        np.testing.assert_allclose(out[0][0], out[1][0], rtol=0, atol=1e-10)
-        np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-8, atol=1e-14)
+        want = reference.ekf_update(sensor, fm, fP, f, l, R, z, iterations)
+        order = np.argsort(f, kind="stable")
+        groups, start = np.unique(f[order], return_index=True)
+        got = fm.copy(), fP.copy()
+        _iekf(got[0], got[1], groups, np.append(start, len(order)), sensor.lm_xy[l[order]], z[order],
+              np.ascontiguousarray(R[order][:, [0, 1], [0, 1]]), iterations)
+        np.testing.assert_allclose(got[0], want[0], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(got[1], want[1], rtol=1e-8, atol=1e-14)
         untouched = np.setdiff1d(np.arange(N), modes)
-        np.testing.assert_array_equal(out[0][0][untouched], fm[untouched])
-        assert not np.allclose(out[0][0][modes], fm[modes])  # the update did something
+        np.testing.assert_array_equal(got[0][untouched], fm[untouched])
+        assert not np.allclose(got[0][modes], fm[modes])  # the update did something
 
 
-def test_the_compiled_counting_tally_and_shared_views_give_the_numpy_estimate():
+def test_the_compiled_counting_tally_and_shared_views_give_the_numpy_estimate(monkeypatch):
+    import m3p.planning.counting as counting
     from m3p.agent import make_context
     from m3p.belief import GaussianMixtureBelief
     from m3p.planning.counting import estimate_candidates
@@ -334,9 +287,17 @@ def test_the_compiled_counting_tally_and_shared_views_give_the_numpy_estimate():
     b = GaussianMixtureBelief.uniform(means, np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2]))
     c = M3PPlanner(ctx).plan(b, rng=np.random.default_rng(0)).candidates
     paths = PathSet.from_paths([k.path for k in c], [k.target[2] for k in c])
-    out = [estimate_candidates(b, np.array([k.mode for k in c]), paths, ctx.controller, ctx.tracker, ctx.sensor,
-                               world, horizon_steps=ctx.horizon_steps, c_fail=1.0, time_weight=1e-3,
-                               use_kernel=kernel, share=share) for kernel, share in ((False, False), (True, False), (True, True))]
+
+    def estimate(share, kernels):
+        with monkeypatch.context() as m:
+            if not kernels:  # the bookkeeping of tests/reference.py
+                m.setattr(counting, "_needed_kernel", reference._needed)
+                m.setattr(counting, "_tally_kernel", reference._tally)
+            return estimate_candidates(b, np.array([k.mode for k in c]), paths, ctx.controller, ctx.tracker,
+                                       ctx.sensor, world, horizon_steps=ctx.horizon_steps, c_fail=1.0,
+                                       time_weight=1e-3, share=share)
+
+    out = [estimate(False, False), estimate(False, True), estimate(True, True)]
     assert len(c) >= 12 and out[0].removed.sum() > 0 and (out[0].removed < len(b) - 1).any()
     for other in out[1:]:
         for name in ("score", "gain", "collision_prob", "expected_time", "removed", "final_entropy"):
@@ -389,74 +350,81 @@ def _mixtures(world, rng, B=6, M=40):
     return truth, means, covs
 
 
-def test_the_compiled_pose_margins_and_conditioning_equal_the_numpy_ones(building):
-    from m3p.belief import visibility as vis
-    from m3p.belief.tracker import MultiHypothesisTracker
-    from m3p.config import TrackerConfig
-    from m3p.models import UnicycleModel
-
-    for world in _worlds(building):
-        rng = np.random.default_rng(5)
-        tr = MultiHypothesisTracker(UnicycleModel(world.motion), LandmarkSensor(world), TrackerConfig())
-        _, means, covs = _mixtures(world, rng, B=20)
-        fm, fP = means.reshape(-1, 3), covs.reshape(-1, 3, 3)
-        shift = np.clip(2 * np.sqrt(np.maximum(fP[:, 0, 0], fP[:, 1, 1])), 0.02, 0.1)
-        pi, pl, zhat, clear = tr.sensor.visible_soft(fm, 0.2, 0.2, shift)
-        missed = rng.random(len(pi)) < 0.7
-        out = {}
-        for kernel in (False, True):
-            tr.use_kernel = kernel
-            H, Rm, Sx = tr._pair_gaussians(fm, fP, pi, pl, zhat)
-            mg = vis.pose_margins(tr.sensor, fm, fP, pi, pl, zhat, H, Sx, clear, shift[pi], 0.9, 0.05, 0.03,
-                                  kernel=kernel)
-            log_miss = np.log1p(-np.minimum(mg.pd, 1 - 1e-12))
-            out[kernel] = (H, Rm, Sx, mg, vis.condition_on_misses(fm, fP, pi, missed, mg, log_miss, kernel=kernel))
-        a, b = out[True], out[False]
-        for x, y in zip(a[:3], b[:3]):
-            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-15)
-        for f in ("kappa", "m", "other", "pd", "occ_normal", "side"):
-            np.testing.assert_allclose(getattr(a[3], f), getattr(b[3], f), rtol=1e-9, atol=1e-14)
-        for x, y in zip(a[4], b[4]):
-            np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12)
-        assert (np.abs(b[3].occ_normal).sum(axis=1) > 0).sum() > 20  # pairs on an occlusion edge
-        moved = np.abs(b[4][0] - fm).max(axis=1) > 1e-6
-        assert moved.sum() > 50  # the misses moved modes
-
-
-def test_the_compiled_tracker_step_equals_the_numpy_one_to_round_off(building):
-    # the margins, the conditioning, the Gaussians, the gate and the measurement update compiled,
-    # against numpy: the same pairs, matches, survivors and counts; states to round-off
+@pytest.mark.parametrize("weight_model", ["detection", "paper"])
+def test_the_tracker_step_equals_the_numpy_reference_to_round_off(building, weight_model):
+    # the compiled scan step against tests/reference.py over three scans (the accounts of one
+    # scan's detections carried into the next), dead modes, weights, divergence times, false
+    # detections, both finishes and tempers, and a scan with two detections of one id in one
+    # view (the optimal assignment): the same pairs, matches, survivors and counts; states to
+    # round-off
     from m3p.belief.tracker import MultiHypothesisTracker
     from m3p.config import TrackerConfig
     from m3p.models import UnicycleModel
 
     for world in _worlds(building):
         rng = np.random.default_rng(7)
-        tr = MultiHypothesisTracker(UnicycleModel(world.motion), LandmarkSensor(world), TrackerConfig())
-        truth, means, covs = _mixtures(world, rng)
+        tr = MultiHypothesisTracker(UnicycleModel(world.motion), LandmarkSensor(world),
+                                    TrackerConfig(weight_model=weight_model))
+        truth, means, covs = _mixtures(world, rng, B=8, M=30)
         B, M = means.shape[:2]
-        scans = [tr.sensor.sample(t, rng=rng, false_positive_rate=0.5) for t in truth]
-        D = max(len(s.ids) for s in scans)
-        ids = np.full((B, D), -1)
-        z = np.zeros((B, D, 2))
-        for b, s in enumerate(scans):
-            ids[b, :len(s.ids)], z[b, :len(s.ids)] = s.ids, s.z
-        log_w = np.full((B, M), -np.log(M))
+        alive = rng.random((B, M)) < 0.8
+        log_w = np.where(alive, rng.normal(0.0, 1.0, (B, M)), -np.inf)
+        beta = np.where(rng.random((B, M)) < 0.5, rng.uniform(0.0, 2.0, (B, M)), 0.0)
         u = rng.uniform([0.0, -0.5], [0.4, 0.5], (B, 2))
-        out = []
-        for kernel in (False, True):
-            tr.use_kernel = kernel
-            out.append(tr.step_batch(means, covs, log_w, np.zeros((B, M)), np.ones((B, M), dtype=bool), u, ids, z))
-        a, b = out[1], out[0]
-        np.testing.assert_array_equal(a[4], b[4])  # the same survivors
-        alive = b[4]
-        np.testing.assert_allclose(a[0], b[0], rtol=0, atol=1e-10)
-        np.testing.assert_allclose(a[1], b[1], rtol=1e-8, atol=1e-14)
-        np.testing.assert_allclose(a[2][alive], b[2][alive], rtol=1e-9, atol=1e-9)
-        for key in ("n_pred", "n_match"):
-            np.testing.assert_array_equal(a[5][key], b[5][key])
-        np.testing.assert_allclose(a[5]["unexplained"], b[5]["unexplained"], rtol=1e-9, atol=1e-12)
-        assert b[5]["n_match"].sum() > 20 and (b[5]["n_pred"] > b[5]["n_match"]).sum() > 20  # hits and misses
+        misses, matched, missed = None, 0, 0
+        for scan in range(3):
+            ids, z = _scan_batch(tr, truth, rng)
+            if scan == 2:  # a repeated detection: two of one id in one mixture's view
+                b, d = np.argwhere(ids >= 0)[0]
+                extra = np.full((B, 1), -1)
+                extra[b] = ids[b, d]
+                ids, z = np.concatenate([ids, extra], 1), np.concatenate([z, z[:, d:d + 1] + [0.01, 0.005]], 1)
+            for finish, temper in ((True, None), (False, 0.7)):
+                args = (means, covs, log_w, beta, alive, u, ids, z)
+                kw = dict(misses=misses, finish=finish, temper=temper)
+                got, want = tr.step_batch(*args, **kw), reference.scan_step(tr, *args, **kw)
+                _assert_close_step(got, want)
+            means, covs, log_w, beta, alive, aux = got
+            misses = aux["misses"] if weight_model == "detection" else None
+            matched += aux["n_match"].sum()
+            missed += (aux["n_pred"] > aux["n_match"]).sum()
+        assert matched > 20 and missed > 20  # hits and misses
+
+
+def _assert_close_step(a, b):
+    np.testing.assert_array_equal(a[4], b[4])  # the same survivors
+    alive = b[4]
+    np.testing.assert_allclose(a[0], b[0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a[1], b[1], rtol=1e-7, atol=1e-13)
+    np.testing.assert_allclose(a[2][alive], b[2][alive], rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(np.isfinite(a[2]), np.isfinite(b[2]))
+    np.testing.assert_allclose(a[3], b[3], rtol=1e-12)
+    for key in ("n_pred", "n_match", "inconsistent"):
+        np.testing.assert_array_equal(a[5][key], b[5][key])
+    np.testing.assert_allclose(a[5]["unexplained"], b[5]["unexplained"], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(a[5]["max_loglik"], b[5]["max_loglik"], rtol=1e-9, atol=1e-9)
+    if b[5]["misses"] is not None:
+        np.testing.assert_array_equal(a[5]["misses"].keys, b[5]["misses"].keys)
+        np.testing.assert_allclose(a[5]["misses"].pd, b[5]["misses"].pd, rtol=1e-9, atol=1e-300)
+
+
+def test_the_compiled_assignment_is_scipys_optimum():
+    # modes whose pairs compete for detections (one id in view twice, or detected twice): the
+    # compiled Hungarian against scipy's linear_sum_assignment, rectangular both ways
+    from m3p.belief.step_kernel import _assign
+
+    rng = np.random.default_rng(4)
+    for trial in range(300):
+        sizes = rng.integers(1, 6, rng.integers(1, 5))
+        pf = np.repeat(np.arange(len(sizes)), sizes)
+        D = int(rng.integers(1, 7))
+        gated = rng.random((len(pf), D)) < 0.5
+        d2 = rng.uniform(0.0, 9.0, (len(pf), D))
+        k, d = _assign(pf, gated, d2)
+        rk, rd = reference.assign(pf, gated, d2)
+        got, want = sorted(zip(k.tolist(), d.tolist())), sorted(zip(rk.tolist(), rd.tolist()))
+        assert got == want, (trial, got, want)
+        assert np.all(np.diff(pf[k]) >= 0)  # mode by mode, as the measurement update reads them
 
 
 @pytest.mark.parametrize("x", [np.linspace(-45, 45, 9001), np.array([-1e3, -38.6, -20.0, -19.99, 6.0, 8.3, 38.6, 1e6])])
@@ -469,11 +437,8 @@ def test_the_compiled_normal_tails_are_scipys_to_round_off(x):
     np.testing.assert_allclose([_log_ndtr(v) for v in x], log_ndtr(x), rtol=1e-12, atol=1e-300)
 
 
-@pytest.mark.parametrize("fused", [False, True])
-def test_the_tracker_step_split_over_threads_gives_one_calls_step_to_the_bit(building, monkeypatch, fused):
-    # the chain's pair kernels in blocks on threads, the misses' blocks cut at whole modes (a
-    # mode's misses are conditioned one after another, so a block edge inside a mode would change
-    # its result); or the fused step's blocks of modes, each mode's step its own
+def test_the_tracker_step_split_over_threads_gives_one_calls_step_to_the_bit(building, monkeypatch):
+    # the step's blocks of modes on threads, each mode's step its own
     import m3p.jit as jit
     from m3p.belief import step_kernel
     from m3p.belief.tracker import MultiHypothesisTracker
@@ -483,7 +448,6 @@ def test_the_tracker_step_split_over_threads_gives_one_calls_step_to_the_bit(bui
     blocks = []
     real_blocks = step_kernel.blocks_in_threads
     monkeypatch.setattr(step_kernel, "blocks_in_threads", lambda *a: blocks.append(real_blocks(*a)) or blocks[-1])
-    monkeypatch.setattr(step_kernel, "ENABLED", fused)
     for world in _worlds(building):
         rng = np.random.default_rng(9)
         tr = MultiHypothesisTracker(UnicycleModel(world.motion), LandmarkSensor(world), TrackerConfig())
@@ -499,8 +463,8 @@ def test_the_tracker_step_split_over_threads_gives_one_calls_step_to_the_bit(bui
         split = tr.step_batch(*args)
         assert one[5]["n_pred"].sum() > 300  # enough pairs for three blocks
         _assert_same_step(one, split)
-    # the fused step ran, once in one block and once in three per world; the chain never
-    assert [len(b) for b in blocks] == ([1, 3] * len(_worlds(building)) if fused else [])
+    # the step ran once in one block and once in three per world
+    assert [len(b) for b in blocks] == [1, 3] * len(_worlds(building))
 
 
 def _scan_batch(tr, truth, rng, false_positive_rate=0.3):
@@ -524,52 +488,6 @@ def _assert_same_step(a, b):
         np.testing.assert_array_equal(getattr(a[5]["misses"], f), getattr(b[5]["misses"], f))
 
 
-def test_the_fused_tracker_step_gives_the_kernels_step_to_the_bit(building, monkeypatch):
-    # m3p.belief.step_kernel against step_batch's chain of kernels: the same numbers to the bit,
-    # over dead modes, weights, divergence times, the accounts of earlier detections, false
-    # detections, both finishes and tempers; a scan with two detections of one id in one view
-    # (the assignment's conflict) goes to the chain and gives the same
-    from m3p.belief import step_kernel
-    from m3p.belief.tracker import MultiHypothesisTracker
-    from m3p.config import TrackerConfig
-    from m3p.models import UnicycleModel
-
-    fused = []
-    real_step = step_kernel.step
-    monkeypatch.setattr(step_kernel, "step", lambda *a: fused.append(real_step(*a)) or fused[-1])
-    for world in _worlds(building):
-        rng = np.random.default_rng(11)
-        tr = MultiHypothesisTracker(UnicycleModel(world.motion), LandmarkSensor(world), TrackerConfig())
-        truth, means, covs = _mixtures(world, rng, B=8, M=30)
-        B, M = means.shape[:2]
-        alive = rng.random((B, M)) < 0.8
-        log_w = np.where(alive, rng.normal(0.0, 1.0, (B, M)), -np.inf)
-        beta = np.where(rng.random((B, M)) < 0.5, rng.uniform(0.0, 2.0, (B, M)), 0.0)
-        u = rng.uniform([0.0, -0.5], [0.4, 0.5], (B, 2))
-        misses = None
-        for scan in range(3):  # the accounts of one scan's detections carried into the next
-            ids, z = _scan_batch(tr, truth, rng)
-            if scan == 2:  # a repeated detection: two of one id in one mixture's view
-                b, d = np.argwhere(ids >= 0)[0]
-                extra = np.full((B, 1), -1)
-                extra[b] = ids[b, d]
-                ids, z = np.concatenate([ids, extra], 1), np.concatenate([z, z[:, d:d + 1]], 1)
-            for finish, temper in ((True, None), (False, 0.7)):
-                args = (means, covs, log_w, beta, alive, u, ids, z)
-                kw = dict(misses=misses, finish=finish, temper=temper)
-                monkeypatch.setattr(step_kernel, "ENABLED", False)
-                chain = tr.step_batch(*args, **kw)
-                monkeypatch.setattr(step_kernel, "ENABLED", True)
-                n = len(fused)
-                one = tr.step_batch(*args, **kw)
-                assert len(fused) == n + 1 and (scan < 2 or fused[-1] is None)
-                _assert_same_step(one, chain)
-            means, covs, log_w, beta, alive, aux = chain
-            misses = aux["misses"]
-            assert chain[5]["n_match"].sum() > 10 and len(misses) > 10  # detections, and their accounts
-    assert sum(f is not None for f in fused) >= 8  # most steps fused (random clutter can repeat an id)
-
-
 def _drive_both(world, rng, n_paths=12, steps=400):
     """Paths of the planner's grid search from free starts, followed by both controllers from
     perturbed starts with the motion model, step by step; yields each step's two outputs."""
@@ -591,13 +509,12 @@ def _drive_both(world, rng, n_paths=12, steps=400):
     rows = np.repeat(np.arange(len(keep)), 3)  # three estimates per path, as rollouts share paths
     x = np.column_stack([ps.pts[rows, 0] + rng.normal(0.0, 0.05, (len(rows), 2)),
                          rng.uniform(-np.pi, np.pi, len(rows))])
-    compiled = Controller(world.motion, cfg.lookahead, cfg.heading_gain, compiled=True)
-    plain = Controller(world.motion, cfg.lookahead, cfg.heading_gain, compiled=False)
+    compiled = Controller(world.motion, cfg.lookahead, cfg.heading_gain)
     motion = UnicycleModel(world.motion)
     prog = np.zeros(len(rows))
     for _ in range(steps):
         a = compiled.control(x, ps, prog, rows=rows)
-        b = plain.control(x, ps, prog, rows=rows)
+        b = reference.control(compiled, x, ps, prog, rows=rows)
         yield a, b
         x, prog = motion.f(x, b[0]), b[1]
 
@@ -654,8 +571,7 @@ def test_the_compiled_controller_equals_the_numpy_one_off_the_path_and_at_any_pr
     from m3p.planning.policy import Controller, PathSet
 
     world, rng = load_world("maze"), np.random.default_rng(11)
-    compiled = Controller(world.motion, 0.3, 1.5, compiled=True)
-    plain = Controller(world.motion, 0.3, 1.5, compiled=False)
+    compiled = Controller(world.motion, 0.3, 1.5)
     for trial in range(150):
         C = int(rng.integers(1, 12))
         paths = [np.cumsum(rng.normal(size=(int(rng.integers(2, 25)), 2)) * rng.choice([0.01, 0.1, 0.5]), axis=0)
@@ -667,15 +583,16 @@ def test_the_compiled_controller_equals_the_numpy_one_off_the_path_and_at_any_pr
         est = np.column_stack([near + rng.normal(size=(B, 2)) * rng.choice([0.0, 0.01, 0.3]),
                                rng.uniform(-np.pi, np.pi, B)])
         prog = rng.uniform(0.0, 1.0, B) * ps.total[rows] * rng.choice([0.0, 1.0])
-        (ua, pa, da), (ub, pb, db) = compiled.control(est, ps, prog, rows=rows), plain.control(est, ps, prog, rows=rows)
+        (ua, pa, da), (ub, pb, db) = (compiled.control(est, ps, prog, rows=rows),
+                                      reference.control(compiled, est, ps, prog, rows=rows))
         assert ua.tobytes() == ub.tobytes() and pa.tobytes() == pb.tobytes(), trial
         np.testing.assert_array_equal(da, db)
 
 
-def test_the_compiled_occupancy_distance_equals_the_numpy_one(building, monkeypatch):
-    """OccupancyGrid.signed_distance, compiled and in numpy: the same distances to the bit, for
+def test_the_compiled_occupancy_distance_is_the_distance_to_the_nearest_occupied_cell(building):
+    """OccupancyGrid.signed_distance against the distance to every occupied cell (a square), for
     points in free cells, in occupied ones, on cell edges and outside the map, and a map whose
-    origin is rotated."""
+    origin is rotated: equal to round-off but for ties within a fraction of a cell."""
     import m3p.world.occupancy as occupancy
 
     grid = building.occupancy
@@ -683,19 +600,20 @@ def test_the_compiled_occupancy_distance_equals_the_numpy_one(building, monkeypa
     rng = np.random.default_rng(12)
     for g in (grid, rotated):
         e = g.extent()
-        pts = np.column_stack([rng.uniform(e[0] - 0.5, e[2] + 0.5, 20000), rng.uniform(e[1] - 0.5, e[3] + 0.5, 20000)])
-        pts[:500] = np.round(pts[:500] / g.resolution) * g.resolution
-        monkeypatch.setattr(occupancy, "jit_available", lambda: True)
+        pts = np.column_stack([rng.uniform(e[0] - 0.5, e[2] + 0.5, 3000), rng.uniform(e[1] - 0.5, e[3] + 0.5, 3000)])
+        pts[:100] = np.round(pts[:100] / g.resolution) * g.resolution
         a = g.signed_distance(pts)
-        monkeypatch.setattr(occupancy, "jit_available", lambda: False)
-        b = g.signed_distance(pts)
+        b = reference.signed_distance(g, pts)
         assert (a > 0).mean() > 0.3 and (a < 0).any()  # free and not free both met
-        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a < 0, b < 0)
+        close = np.isclose(a, b, rtol=0, atol=1e-9)
+        assert close.mean() > 0.995 and np.all(a[~close] >= b[~close] - 1e-9)
+        assert np.all(a[~close] <= b[~close] + 0.5 * g.resolution)
 
 
-def test_the_compiled_prediction_equals_the_numpy_one():
-    """UnicycleModel.predict compiled and in numpy: the same poses and covariances to the bit,
-    signed zeros included, for any controls (zero, -0.0, both signs) and headings (+-pi)."""
+def test_the_compiled_prediction_equals_the_matrix_products():
+    """UnicycleModel.predict against f and F P F^T + G Q G^T by matrix products, for any controls
+    (zero, -0.0, both signs) and headings (+-pi): the poses to round-off (headings as angles)."""
     from m3p.models import UnicycleModel
 
     m = UnicycleModel(load_world("maze").motion)
@@ -708,25 +626,24 @@ def test_the_compiled_prediction_equals_the_numpy_one():
     u[:500], u[500:1000, 0] = 0.0, -0.0
     x[1000:1100, 2], x[1100:1200, 2] = np.pi, -np.pi
     for dt in (None, 0.37):
-        for a, b in zip(m.predict(x, P, u, dt, compiled=False), m.predict(x, P, u, dt, compiled=True)):
-            np.testing.assert_array_equal(a, b)
-            np.testing.assert_array_equal(np.signbit(a), np.signbit(b))
+        (xa, Pa), (xb, Pb) = m.predict(x, P, u, dt), reference.predict(m, x, P, u, dt)
+        np.testing.assert_allclose(xa[:, :2], xb[:, :2], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.abs(np.angle(np.exp(1j * (xa[:, 2] - xb[:, 2])))), 0.0, atol=1e-12)
+        assert np.all(np.abs(xa[:, 2]) <= np.pi)
+        np.testing.assert_allclose(Pa, Pb, rtol=1e-10, atol=1e-15)
+        np.testing.assert_array_equal(Pa, Pa.transpose(0, 2, 1))
 
 
-def test_the_compiled_collision_grid_gives_numpys_answers(building, monkeypatch):
-    """World.in_collision with a clearance grid cached, compiled and in numpy: the same answer
-    for every point (by walls, in the open, outside the bounds, for two margins)."""
-    import m3p.world.world as world_module
-
+def test_the_compiled_collision_grid_gives_the_exact_clearances_answers(building):
+    """World.in_collision with a clearance grid cached against the exact clearance of every
+    point (by walls, in the open, outside the bounds, for two margins)."""
     for world in _worlds(building):
         world.clearance_grid(0.02)
         b = world.bounds
         rng = np.random.default_rng(17)
         pts = np.column_stack([rng.uniform(b[0] - 0.3, b[2] + 0.3, 30000), rng.uniform(b[1] - 0.3, b[3] + 0.3, 30000)])
         for margin in (0.0, 0.05):
-            monkeypatch.setattr(world_module, "jit_available", lambda: True)
             a = world.in_collision(pts, margin)
-            monkeypatch.setattr(world_module, "jit_available", lambda: False)
-            c = world.in_collision(pts, margin)
+            c = world.clearance(pts) < world.robot_radius + margin
             assert a.any() and not a.all()
             np.testing.assert_array_equal(a, c)

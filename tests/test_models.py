@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from m3p.config import MotionConfig
+from m3p.geometry import rays_cross
 from m3p.models import LandmarkSensor, UnicycleModel
 from m3p.world import world_from_dict
 
@@ -19,7 +20,7 @@ def test_motion_jacobians_match_numerical(theta):
     np.testing.assert_allclose(m.df_dw(x, u), Jw, atol=1e-6)
 
 
-def test_the_written_out_covariance_step_is_F_P_Ft_plus_G_Q_Gt():
+def test_the_compiled_prediction_is_f_and_F_P_Ft_plus_G_Q_Gt():
     m = UnicycleModel(MotionConfig())
     rng = np.random.default_rng(0)
     x = np.column_stack([rng.uniform(0, 3, (5, 40)).ravel(), rng.uniform(0, 3, 200), rng.uniform(-np.pi, np.pi, 200)])
@@ -30,9 +31,12 @@ def test_the_written_out_covariance_step_is_F_P_Ft_plus_G_Q_Gt():
     for dt in (None, 0.37):
         F, G, Q = m.df_dx(x, u, dt), m.df_dw(x, u, dt), m.Q(u)
         want = F @ P @ np.swapaxes(F, -1, -2) + G @ Q @ np.swapaxes(G, -1, -2)
-        got = m.covariance_step(x, P, u, dt)
+        uu = np.broadcast_to(u, x.shape[:-1] + (2,))
+        mean, got = m.predict(x.reshape(-1, 3), P.reshape(-1, 3, 3), uu.reshape(-1, 2), dt)
+        got = got.reshape(P.shape)
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
         np.testing.assert_array_equal(got, np.swapaxes(got, -1, -2))
+        np.testing.assert_allclose(mean.reshape(x.shape), m.f(x, u, dt=dt), rtol=1e-13, atol=1e-15)
 
 
 def test_motion_noise_grows_with_speed():
@@ -88,9 +92,9 @@ def test_polar_visibility_map_agrees_with_exact_test(maze):
     dx = s.lm_xy[None, :, 0] - poses[:, None, 0]
     dy = s.lm_xy[None, :, 1] - poses[:, None, 1]
     n, l = np.nonzero(dx ** 2 + dy ** 2 <= s.cfg.max_range ** 2)
-    fast = s._occluded(poses[n, :2], l)
-    exact = s._occluded_exact(poses[n, :2], l)
-    assert np.array_equal(fast, exact)
+    fast = s.occluded(poses[n, :2], l)
+    exact = rays_cross(poses[n, :2], s.lm_xy[l], maze.occluders[None], end_tol=s._tol)
+    assert np.array_equal(fast, exact) and fast.any() and not fast.all()
 
 
 @pytest.mark.parametrize("name", ["maze", "four-rooms"])

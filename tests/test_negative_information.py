@@ -1,12 +1,12 @@
-"""Negative information counted once: the misses' accounts (TrackerConfig.miss_charge =
-"new_information") and the state update (miss_charge = "conditioned", m3p.belief.visibility),
-with detections' visibility charged once (hit_charge = "new_information")."""
+"""Negative information counted once: a miss conditions the mode (m3p.belief.visibility), a
+detection's visibility is charged once while it stays in view (m3p.belief.misses)."""
 
 import numpy as np
 import pytest
 from scipy.special import ndtr
 
 from m3p.belief import GaussianMixtureBelief, MultiHypothesisTracker
+from m3p.belief.margins_kernel import _shadow_edge
 from m3p.belief.misses import MissLedger
 from m3p.config import TrackerConfig
 from m3p.models import LandmarkSensor, UnicycleModel
@@ -20,18 +20,9 @@ def _world():
         {"id": 1, "x": 2.0, "y": 1.0}, {"id": 1, "x": 7.0, "y": 1.0}, {"id": 40, "x": 2.0, "y": 1.3}]})
 
 
-# the evidence model of m3p.belief.visibility: edge margins in the pose, misses conditioned on,
-# detections' visibility charged once, matching by likelihood, no temper
-CONDITIONED = dict(visibility_model="pose", miss_charge="conditioned", hit_charge="new_information",
-                   gate="likelihood", edge_range=0.0, edge_bearing=0.0)
-
-
-def _tracker(w, miss_charge, temper=1.0):
-    kw = CONDITIONED if miss_charge == "conditioned" else dict(  # the earlier model
-        miss_charge=miss_charge, visibility_model="edges", hit_charge="every_scan", gate="chi2", edge_range=0.06,
-        edge_bearing=np.radians(2.0))
+def _tracker(w, temper=1.0, **kw):
     return MultiHypothesisTracker(UnicycleModel(w.motion), LandmarkSensor(w),
-                                  TrackerConfig(**{**kw, "likelihood_temper": temper}))
+                                  TrackerConfig(likelihood_temper=temper, **kw))
 
 
 @pytest.mark.parametrize("heading_error", [0.03, 0.05, 0.08])
@@ -44,24 +35,20 @@ def test_a_still_robot_keeps_its_true_mode_through_50_empty_scans(heading_error)
     assert len(s.observe(truth)) == 0
     true_mode = truth + [0.01, 0.01, heading_error]
     other = np.array([5.0, 3.0, np.pi / 2])  # a look-alike place that expects nothing
-    kept = {}
-    for charge in ("every_scan", "new_information", "conditioned"):
-        tr = _tracker(w, charge)
-        b = GaussianMixtureBelief.uniform(np.array([true_mode, other]), P0)
-        _, info = tr.update_only(b, s.observe(truth), merge=False)
-        assert info.n_predicted[0] + (info.unexplained[0] > 0) >= 1  # it does expect the landmark
-        for _ in range(50):
-            b, _ = tr.update_only(b, s.observe(truth), merge=False)
-        kept[charge] = 0 in b.ids
-    assert kept == {"every_scan": False, "new_information": True, "conditioned": True}
+    tr = _tracker(w)
+    b = GaussianMixtureBelief.uniform(np.array([true_mode, other]), P0)
+    _, info = tr.update_only(b, s.observe(truth), merge=False)
+    assert info.n_predicted[0] + (info.unexplained[0] > 0) >= 1  # it does expect the landmark
+    for _ in range(50):
+        b, _ = tr.update_only(b, s.observe(truth), merge=False)
+    assert 0 in b.ids
 
 
-@pytest.mark.parametrize("charge", ["new_information", "conditioned"])
-def test_without_a_temper_a_wrong_mode_still_falls_to_the_unique_landmark(charge):
+def test_without_a_temper_a_wrong_mode_still_falls_to_the_unique_landmark():
     w = _world()
     s = LandmarkSensor(w)
     A, B = np.array([1.0, 1.15, 0.0]), np.array([6.0, 1.15, 0.0])  # B sees id 1 but no id 40
-    tr = _tracker(w, charge, temper=1.0)
+    tr = _tracker(w, temper=1.0)
     b = GaussianMixtureBelief.uniform(np.array([A, B]), P0)
     for _ in range(5):
         b, _ = tr.update_only(b, s.observe(A), merge=False)
@@ -79,10 +66,10 @@ def test_without_a_temper_a_wrong_mode_still_falls_to_the_unique_landmark(charge
 def test_accounts_follow_mode_ids_through_pruning_and_into_the_rollouts():
     w = _world()
     s = LandmarkSensor(w)
-    tr = _tracker(w, "new_information")
-    truth = np.array([1.0, 1.0, -(s.cfg.half_fov + 0.03)])
-    b = GaussianMixtureBelief.uniform(np.array([truth + [0.01, 0.01, 0.05], [5.0, 3.0, 1.57], [1.5, 3.5, 0.0]]),
-                                      P0)
+    tr = _tracker(w)
+    truth = np.array([1.5, 1.0, 0.0])  # landmarks 1 and 40 in view
+    b = GaussianMixtureBelief.uniform(np.array([truth + [0.01, 0.01, 0.05], [5.0, 3.0, 1.57], [1.5, 3.5, 0.0],
+                                                truth + [0.0, -0.01, -0.02]]), P0)
     b, _ = tr.update_only(b, s.observe(truth), merge=False)
     assert isinstance(b.misses, MissLedger) and len(b.misses) >= 1
     L = tr.n_landmarks
@@ -91,7 +78,7 @@ def test_accounts_follow_mode_ids_through_pruning_and_into_the_rollouts():
     assert len(tiled) == 3 * len(b.misses)
     M = len(b)
     assert set((tiled.keys // L // M).tolist()) == {0, 1, 2}
-    assert tr.batch_misses(b, 3) is not None and _tracker(w, "every_scan").batch_misses(b, 3) is None
+    assert _tracker(w, weight_model="paper").batch_misses(b, 3) is None  # the paper's model keeps none
 
 
 def test_taking_mixtures_copies_their_accounts_renumbered():
@@ -117,7 +104,7 @@ def test_taking_mixtures_copies_their_accounts_renumbered():
 def test_conditioning_on_a_miss_matches_the_exact_moments(kappa0, c):
     # the miss's mixture (1 - c) N + c Phi(-g / e) N, moment-matched in closed form, against
     # importance-weighted samples of the Gaussian
-    from m3p.belief.visibility import _condition
+    from m3p.belief.margins_kernel import _condition_one
     rng = np.random.default_rng(1)
     A = rng.normal(size=(3, 3))
     P = A @ A.T * 1e-3
@@ -125,8 +112,8 @@ def test_conditioning_on_a_miss_matches_the_exact_moments(kappa0, c):
     J = np.array([0.8, -0.5, 0.3])
     e2 = 0.01 ** 2
     m0 = kappa0 * np.sqrt(J @ P @ J + e2)
-    mu_n, P_n, log_z = _condition(mu[None].copy(), P[None].copy(), mu[None].copy(), J[None], np.array([m0]),
-                                  np.array([e2]), np.log([c]))
+    mu_n, P_n = mu[None].copy(), P[None].copy()
+    log_z = [_condition_one(mu_n, P_n, mu[None].copy(), 0, J, m0, e2, np.log(c), np.empty(3), np.empty(3))]
     x = rng.multivariate_normal(mu, P, size=400_000)
     lik = (1 - c) + c * ndtr(-(m0 + (x - mu) @ J) / np.sqrt(e2))
     assert np.exp(log_z[0]) == pytest.approx(lik.mean(), rel=0.01)
@@ -141,7 +128,7 @@ def test_a_miss_moves_the_mode_out_of_view_and_a_repeat_costs_little():
     w = _world()
     s = LandmarkSensor(w)
     truth = np.array([1.0, 1.0, -(s.cfg.half_fov + 0.03)])  # facing just past landmark 1
-    tr = _tracker(w, "conditioned")
+    tr = _tracker(w)
     b = GaussianMixtureBelief.uniform(np.array([truth + [0.0, 0.0, 0.04]]), P0)  # expects it on its edge
     lls = []
     for _ in range(4):
@@ -156,8 +143,7 @@ def test_a_landmark_sure_in_view_is_charged_at_every_miss():
     # a mode sure to see a landmark (well inside range and view) that is not seen is charged
     # nearly log(1 - p_detect) at every scan: independent evidence, and it cannot move
     w = _world()
-    s = LandmarkSensor(w)
-    tr = _tracker(w, "conditioned")
+    tr = _tracker(w)
     mode = np.array([6.0, 1.0, 0.0])  # landmark 1 at (7, 1) dead ahead at 1 m, nothing else in view
     b = GaussianMixtureBelief.uniform(np.array([mode]), P0)
     from m3p.models.sensor import Detections
@@ -166,20 +152,6 @@ def test_a_landmark_sure_in_view_is_charged_at_every_miss():
         assert info.max_loglik < 0.9 * np.log1p(-tr.cfg.p_detect)
         assert np.allclose(b2.means, b.means, atol=1e-3)
         b = b2
-
-
-def test_a_detection_on_its_view_edge_is_charged_its_visibility_once():
-    w = _world()
-    s = LandmarkSensor(w)
-    tr = _tracker(w, "conditioned")
-    keys = np.array([0, 1])  # modes 0 and 1, landmark 0
-    log1, acc = tr._charge_sightings(None, keys, np.zeros(2, dtype=np.int64), np.array([0.5, 0.9]) * 0.95)
-    assert np.allclose(log1, np.log([0.5 * 0.95, 0.9 * 0.95]))
-    log2, acc = tr._charge_sightings(acc, keys, np.zeros(2, dtype=np.int64), np.array([0.6, 0.45]) * 0.95)
-    assert np.allclose(log2, np.log(0.95) + np.log([1.0, 0.45 / 0.9]))  # only what is new
-    log3, _ = tr._charge_sightings(acc.remap(np.array([-1, 1]), tr.n_landmarks), keys,
-                                   np.zeros(2, dtype=np.int64), np.array([0.5, 0.45]) * 0.95)
-    assert np.allclose(log3, np.log(0.95) + np.log([0.5, 1.0]))  # a closed account starts again
 
 
 def test_the_shadow_edge_of_a_wall_end_is_found_by_bisection():
@@ -191,8 +163,8 @@ def test_the_shadow_edge_of_a_wall_end_is_found_by_bisection():
     x0 = 3.0 - (1.2 - 0.5) / (1.0 - 0.5) * (3.0 - 2.0)  # where that line crosses y = 1.2 (x = 1.6)
     for dx in (0.01, -0.012):  # in sight (right of the edge) and hidden (left of it)
         pose = np.array([[x0 + dx, 1.2, 0.0]])
-        side, dist = s.shadow_edge(pose, np.array([0]), np.array([0.03]), iterations=8)
+        side, dist = _shadow_edge(pose[0, 0], pose[0, 1], 0, 0.03, s.occlusion_arrays(), 8)
         d = np.array([3.0, 0.5]) - pose[0, :2]
         nrm = np.array([-d[1], d[0]]) / np.hypot(*d)
         true_dist = abs(dx) * abs(nrm[0])  # the pose's distance to the edge line, sideways
-        assert side[0] != 0 and dist[0] == pytest.approx(true_dist, abs=0.03 / 2 ** 8 + 1e-4)
+        assert side != 0 and dist == pytest.approx(true_dist, abs=0.03 / 2 ** 8 + 1e-4)

@@ -93,16 +93,12 @@ def test_a_collision_under_one_hypothesis_costs_c_fail_over_its_time_weighted_by
     assert penalty == pytest.approx(0.2 * 1e6 / np.ceil(steps_to_wall), rel=0.5)
 
 
-def test_the_rate_objective_is_the_gain_per_second_of_expected_duration(ctx):
+def test_the_paper_objective_is_the_default_and_an_unknown_one_is_refused(ctx):
     b = _belief([0.6, 0.4])
-    near = _evaluate(ctx, b, 0.2, c_fail=0.0, time_weight=0.0, objective="rate", rate_offset=1.0)
-    far = _evaluate(ctx, b, 0.6, c_fail=0.0, time_weight=0.0, objective="rate", rate_offset=1.0)
-    for ev in (near, far):
-        assert ev.score[0] == pytest.approx(ev.gain[0] / (ev.expected_time[0] + 1.0))
     gain_only = _evaluate(ctx, b, 0.2, c_fail=0.0, time_weight=0.0)
-    assert gain_only.score[0] == pytest.approx(near.gain[0])  # the paper's objective is the default
+    assert gain_only.score[0] == pytest.approx(gain_only.gain[0])
     with pytest.raises(ValueError, match="objective"):
-        _evaluate(ctx, b, 0.2, c_fail=0.0, time_weight=0.0, objective="fastest")
+        _evaluate(ctx, b, 0.2, c_fail=0.0, time_weight=0.0, objective="rate")
 
 
 def test_the_counting_estimate_chooses_as_well_as_exact_rollouts_on_small_beliefs():
@@ -140,7 +136,7 @@ def test_the_counting_estimate_chooses_as_well_as_exact_rollouts_on_small_belief
 def test_rollouts_sharing_a_mixture_score_as_rollouts_that_do_not():
     """Rollouts with the same truth and controls so far share one mixture: bit for bit what
     each one stepping its own gives (maze and office beliefs after initialization, random
-    weights, with and without negative-information accounts)."""
+    weights, with and without the detections' accounts)."""
     import dataclasses
 
     from m3p.perf import _initialized
@@ -149,13 +145,13 @@ def test_rollouts_sharing_a_mixture_score_as_rollouts_that_do_not():
 
     rng = np.random.default_rng(4)
     shared = 0
-    evidence = ({}, {}, {"miss_charge": "new_information", "hit_charge": "every_scan"}, {"miss_charge": "every_scan"})
+    evidence = ({}, {}, {"weight_model": "paper"}, {"weight_model": "paper"})  # the paper's: no accounts
     for name, tracker in zip(("maze", "office", "maze", "four-rooms"), evidence):
         world, cfg = load_world(name), Config()
+        pose = world.sample_free(1, rng=rng, margin=0.05)[0]
+        b = _initialized(world, cfg, pose, context=make_context(world, cfg))[0].belief
         cfg = dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, **tracker))
         ctx = make_context(world, cfg)
-        pose = world.sample_free(1, rng=rng, margin=0.05)[0]
-        b = _initialized(world, cfg, pose, context=ctx)[0].belief
         if len(b) < 2:
             continue
         b = dataclasses.replace(b, log_weights=np.log(rng.dirichlet(np.ones(len(b)))))

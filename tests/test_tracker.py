@@ -166,9 +166,7 @@ def test_merging_matches_the_sequential_greedy_across_the_seam(seed):
         np.testing.assert_allclose(lwg, np.logaddexp.reduce(lw[owner == g]))
 
 
-@pytest.mark.parametrize("model", [
-    dict(visibility_model="edges", miss_charge="every_scan", hit_charge="every_scan", gate="chi2"),
-    dict(visibility_model="pose", miss_charge="conditioned", hit_charge="new_information", gate="likelihood")])
+@pytest.mark.parametrize("model", [dict(weight_model="paper"), dict(weight_model="detection")])
 def test_a_dense_prior_updated_in_chunks_equals_one_batch(monkeypatch, model):
     """Large beliefs (the dense prior) are stepped in chunks so memory stays bounded; the
     result must be what one batch gives: same survivors, weights, means and counts."""
@@ -213,3 +211,16 @@ def test_pruning_is_relative_to_the_heaviest_mode():
     assert b.weights[10] < tr.cfg.delta_w  # under the absolute threshold
     nb, info = tr.update_only(b, Detections.empty(), merge=False)
     assert info.pruned == [int(b.ids[20])] and len(nb) == n - 1
+
+
+def test_a_setting_that_another_setting_ignores_is_refused():
+    from m3p.config import PlannerConfig
+    from m3p.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="tracker.kappa is used only when tracker.weight_model is 'paper'"):
+        TrackerConfig(kappa=1e-3)
+    with pytest.raises(ConfigError, match="planner.rate_offset is used only when planner.objective"):
+        PlannerConfig(rate_offset=2.0)
+    assert TrackerConfig(weight_model="paper", kappa=1e-3).kappa == 1e-3
+    assert PlannerConfig(objective="entropy_rate", rate_offset=2.0).rate_offset == 2.0
+    assert TrackerConfig(temper_model="calibrated", calibration_decay=0.9).calibration_decay == 0.9

@@ -7,7 +7,11 @@ On a robot: :class:`LocalizationAgent` (``step(detections, odometry, bumped) -> 
 In simulation: :func:`m3p.sim.run_episode`, or :class:`m3p.sim.SimEnv` with an agent.
 """
 
+import logging
+
 __version__ = "0.1.0"
+
+logging.getLogger(__name__).addHandler(logging.NullHandler())  # the application configures logging
 
 _EXPORTS = {"LocalizationAgent": "agent", "Detection": "agent", "Command": "agent", "Estimate": "agent",
             "load_world": "world"}
@@ -20,3 +24,7 @@ def __getattr__(name):  # imported on first use: `m3p --help` need not load nump
 
         return getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
     raise AttributeError(f"module 'm3p' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

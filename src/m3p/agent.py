@@ -21,7 +21,9 @@ scans any more.
 
 from __future__ import annotations
 
+import logging
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -39,6 +41,9 @@ from .planning.registry import make_planner
 from .rng import make_streams
 
 INITIALIZING, LOCALIZING, LOCALIZED = "initializing", "localizing", "localized"
+HISTORY = 1000  # events and decisions an agent keeps by default (the newest)
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -101,12 +106,16 @@ class LocalizationAgent:
     ``while_localized`` names a planner that keeps driving once localized (the simulator's
     errands use 'random'); by default a localized agent commands a stop. ``context`` (a
     :class:`~m3p.planning.base.PlanningContext` of the same world) reuses another agent's
-    models, grid and graph: many episodes in one world pay for them once.
+    models, grid and graph: many episodes in one world pay for them once. ``history``: how many
+    of the newest events and decisions :attr:`events` and :attr:`decisions` keep (None: all;
+    an agent that runs for days keeps a bounded history, and :meth:`subscribe` hands every
+    one to a sink as it happens). Operators' messages (resets, localizations, planner
+    fallbacks with the exception's traceback, replans at DEBUG) go to the ``m3p.agent`` logger.
     """
 
     def __init__(self, world, planner="m3p", seed: int = 0, config: Config | None = None, *,
                  path_planner: str = "grid", while_localized: str | None = None, use_cache: bool = True,
-                 context: PlanningContext | None = None):
+                 context: PlanningContext | None = None, history: int | None = HISTORY):
         if context is None:
             context = make_context(world, config or Config(), use_cache)
         elif context.world is not world or (config is not None and config != context.config):
@@ -120,8 +129,10 @@ class LocalizationAgent:
         self._rng, self._errand_rng = streams.planner, streams.patrol
         # init_start, init, replan, fallback, rollouts_truncated, prune, merge, inconsistent, bump,
         # kidnap_suspected, reset, localized
-        self.events: list[dict] = []
-        self.decisions: list = []  # every Decision of ``planner`` (not of the errands)
+        self.events: deque[dict] = deque(maxlen=history)
+        self.decisions: deque = deque(maxlen=history)  # the Decisions of ``planner`` (not of the errands)
+        self.replans = 0  # Decisions of ``planner`` so far
+        self._listeners: list[tuple] = []
         self.t = 0.0  # s, the sum of the dts given
         self.reset(_log=False)
 
@@ -138,14 +149,16 @@ class LocalizationAgent:
         self._last_cmd = np.zeros(2)
         self.detector = KidnapDetector(self.config.detector)
         # the temper of this agent's scans and rollouts: the configuration's, or calibrated
-        # from the scans (m3p.belief.calibration), set on the shared tracker before each use
+        # from the scans (m3p.belief.calibration), handed to the shared tracker at each use
         tc = self.config.tracker
         self._calibration = TemperCalibration(tc) if tc.temper_model == "calibrated" else None
         if _log:
+            log.info("t=%.1f s global localization restarts", self.t)
             self._event("reset")
 
     @property
     def localized(self) -> bool:
+        """Whether one mode holds ``localized_weight`` of the belief (the phase ``localized``)."""
         return self.phase == LOCALIZED
 
     @property
@@ -168,8 +181,17 @@ class LocalizationAgent:
         return Estimate(float(m[0]), float(m[1]), float(m[2]), b.covs[k].copy(), float(np.exp(b.log_weights[k])),
                         int(b.ids[k]))
 
+    def subscribe(self, on_event=None, on_decision=None):
+        """Hand every event (a dict with "t" and "type") to ``on_event`` and every Decision of
+        the planner to ``on_decision`` as they happen, whatever :attr:`events` keeps."""
+        self._listeners.append((on_event, on_decision))
+
     def _event(self, type_, **data):
-        self.events.append({"t": round(self.t, 6), "type": type_, **data})
+        ev = {"t": round(self.t, 6), "type": type_, **data}
+        self.events.append(ev)
+        for on_event, _ in self._listeners:
+            if on_event is not None:
+                on_event(ev)
 
     # ------------------------------------------------------------------ the cycle
     def step(self, detections, odometry=None, bumped: bool = False) -> Command:
@@ -192,7 +214,6 @@ class LocalizationAgent:
         (default: the agent's last command)."""
         det = self._detections(detections)
         u, dt = self._odometry(odometry)
-        self._own_temper()
         if not isinstance(bumped, (bool, np.bool_)):
             raise ValueError(f"bumped must be True or False, got {bumped!r}")
         if commanded is not None:
@@ -250,7 +271,9 @@ class LocalizationAgent:
         return np.array([v, w]), dt
 
     def _advance(self, u, dt, det, temper=None):
-        """Predict over dt (in sub-steps no longer than the motion model's dt), then update."""
+        """Predict over dt (in sub-steps no longer than the motion model's dt), then update with
+        ``temper`` (default this agent's)."""
+        temper = self.temper if temper is None else temper
         n = max(1, math.ceil(dt / self.motion.dt - 1e-9))
         h = dt / n
         b = self.belief
@@ -302,6 +325,7 @@ class LocalizationAgent:
             self.policy = None  # the planner changes (localization <-> errands): start afresh
         if self.phase == LOCALIZED and was != LOCALIZED:
             k = self.belief.best()
+            log.info("t=%.1f s localized at (%.3f, %.3f, %.3f)", self.t, *self.belief.means[k])
             self._event("localized", mode=int(self.belief.ids[k]), pose=self.belief.means[k],
                         weight=float(self.belief.weights[k]))
 
@@ -319,7 +343,7 @@ class LocalizationAgent:
             self._event("bump", command=self._last_cmd.copy())
         self.belief, info = self._advance(u, dt, det)
         if self._calibration is not None:
-            self.tracker.temper = self._calibration.update(info)
+            self._calibration.update(info)
         if info.pruned:
             self._event("prune", ids=info.pruned, modes=len(self.belief))
         if info.merged:
@@ -327,6 +351,8 @@ class LocalizationAgent:
         if info.inconsistent:
             self._event("inconsistent", detections=len(det))
         if self.detector.update(info, foreseen):  # no mode explains the scans, or the bumps: start again
+            log.warning("t=%.1f s the belief no longer explains the %s: kidnapping suspected", self.t,
+                        "bumps" if self.detector.cause == "bumps" else "scans")
             self._event("kidnap_suspected", modes=len(self.belief), means=self.belief.means,
                         threshold=self.config.detector.threshold, cause=self.detector.cause)
             self.reset()
@@ -339,10 +365,6 @@ class LocalizationAgent:
         """The exponent on the next scan's likelihood (and the planner's rollouts')."""
         return self._calibration.temper if self._calibration is not None else self.config.tracker.likelihood_temper
 
-    def _own_temper(self):
-        """The shared tracker takes this agent's temper (agents of one context take turns)."""
-        self.tracker.temper = None if self._calibration is None else self._calibration.temper
-
     def decide(self) -> Command:
         """The second half of :meth:`step`: the planner's command for the current belief
         (replanning where Alg. 1's break conditions say so). Localized: a stop, or the
@@ -352,14 +374,19 @@ class LocalizationAgent:
         if self.phase == LOCALIZED and self._errands is None:
             return Command(0.0, 0.0)
         planner, rng = (self._errands, self._errand_rng) if self.phase == LOCALIZED else (self.planner, self._rng)
-        self._own_temper()
         b = self.belief
         reason = planner.needs_replan(self.policy, b, self._ids_at_plan, check_collision=not self._collision_plan,
                                       planned_ids=self._planned_ids)
         if reason:
-            d = planner.plan(b, rng=rng)
+            d = planner.plan(b, rng=rng, temper=self.temper)
             if planner is self.planner:
+                self.replans += 1
                 self.decisions.append(d)
+                for _, on_decision in self._listeners:
+                    if on_decision is not None:
+                        on_decision(d)
+            log.debug("t=%.1f s replan (%s): %d modes, candidate %d of %d, %.2f s", self.t, reason, len(b), d.chosen,
+                      len(d.candidates), d.wall_s)
             self.policy, self._ids_at_plan, self._planned_ids = d.policy, b.ids.copy(), d.planned_ids
             self._collision_plan = reason == "expected collision"
             self._event("replan", reason=reason, modes=len(b), chosen=d.chosen, fallback=d.fallback, estimated=d.estimated,
@@ -367,6 +394,7 @@ class LocalizationAgent:
                         weights=b.weights, covs=b.covs, ids=b.ids,
                         planner=planner.name if planner is self.planner else "errands")
             if d.fallback:
+                log.warning("t=%.1f s planner fallback (turning in place): %s", self.t, d.fallback)
                 self._event("fallback", reason=d.fallback)
             if d.truncated:
                 self._event("rollouts_truncated", step=d.truncated, wall_s=d.wall_s)

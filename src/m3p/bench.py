@@ -62,6 +62,7 @@ def _norm(k, v):
 
 
 def settings_key(settings: dict) -> tuple:
+    """The part of an episode's identity that its settings make (faults, options, config), hashable."""
     return tuple(_norm(k, settings.get(k, d)) for k, d in DEFAULTS.items())
 
 

@@ -27,6 +27,20 @@ def _check(section: str, name: str, value, lo=None, hi=None, lo_open=False, hi_o
         raise ConfigError(f"{label} must be {'<' if hi_open else '<='} {hi}, got {value!r}")
 
 
+def _choice(section: str, name: str, value, allowed: tuple):
+    if value not in allowed:
+        raise ConfigError(f"{section}.{name} must be one of {', '.join(map(repr, allowed))}, got {value!r}")
+
+
+def _unused_unless(cfg, names: tuple, condition: str):
+    """Refuse a setting that another setting makes the code ignore (it would be silently lost)."""
+    for name in names:
+        default = next(f.default for f in fields(cfg) if f.name == name)
+        if getattr(cfg, name) != default:
+            raise ConfigError(f"{cfg.SECTION}.{name} is used only when {cfg.SECTION}.{condition}: "
+                              f"remove it or set that")
+
+
 class _Validated:
     SECTION = ""
     # name -> dict(lo=, hi=, lo_open=, hi_open=, integer=)
@@ -97,67 +111,35 @@ class MotionConfig(_Validated):
 
 @dataclass(frozen=True)
 class TrackerConfig(_Validated):
-    """EKF multi-hypothesis tracker (paper V-B.4, Alg. 3) and its weight models.
+    """EKF multi-hypothesis tracker (paper V-B.4, Alg. 3) and its weight model.
 
-    weight_model: "detection" (default: probability of detection, clutter, normalised
-    Gaussian on S = H P H^T + R) or "paper" (Eq. 4-5 on matched pairs with Alg. 3's gamma).
+    The evidence model is m3p's (m3p.belief.visibility; docs/design.md): a predicted landmark
+    is in view with the probability its pose margins give, a miss conditions the mode on not
+    seeing it, a detection's visibility is charged once while it stays in view, and a detection
+    is matched where the landmark explains it better than a miss and clutter do.
     """
 
+    # "detection": the detection likelihood above (use it); "paper": Eq. 4-5 on matched pairs
+    # with Alg. 3's gamma, to reproduce the paper
     weight_model: str = "detection"
-    delta_w: float = 0.01  # prune modes with weight <= delta_w (paper's table)
-    kappa: float = 1e-4  # Alg. 3: gamma = exp(-alpha * beta * kappa)
-    gate_prob: float = 0.999  # chi-square(2) gate on the association Mahalanobis distance
-    p_detect: float = 0.95  # probability a predicted-visible landmark is detected
-    clutter_rate: float = 0.02  # expected unexplained detections per step
-    # The evidence model (m3p.belief.visibility; the README's "Evidence"). P(a predicted landmark
-    # is in view): "pose" (each edge's margin - range, field of view, the shadow of a wall's
-    # end - is uncertain by the mode's pose only, H P H^T, and softened by edge_range /
-    # edge_bearing: visibility follows the true geometry, not the noisy measurement) or
-    # "edges" (earlier versions: the range and field-of-view limits softened by the predicted
-    # observation's std, S = H P H^T + R, plus edge_range / edge_bearing; three-point occlusion)
-    visibility_model: str = "pose"
-    # the edges' own softness, charged as independent at every scan: 0 for a sensor whose view
-    # ends sharply (the simulator's); "edges" was built with 0.06 m and 2 degrees
+    delta_w: float = 0.01  # prune modes lighter than this times the heaviest (paper's delta_w)
+    kappa: float = 1e-4  # weight_model "paper" only: Alg. 3's gamma = exp(-alpha * beta * kappa)
+    p_detect: float = 0.95  # your detector's probability of detecting a landmark in view
+    clutter_rate: float = 0.02  # your detector's expected spurious detections per scan
+    # how soft the sensor's view ends, charged at every scan: 0 for a view that ends sharply
     edge_range: float = 0.0  # m
     edge_bearing: float = 0.0  # rad
-    # occlusion edges are soft too: a landmark is tested from the mode's mean and from points
-    # shifted sideways by 2 position std (at least this, at most 0.1 m); a mode 1 mm from the
-    # truth must not call a landmark grazing a wall's end clutter (measured: seed 11 lost so)
+    # occlusion edges are soft: a landmark is also tested from points shifted sideways by 2
+    # position std, at least this (so that a mode a hair off a wall's end keeps its view)
     edge_occlusion: float = 0.01  # m
-    # exponent on each scan's likelihood in the weight update (a power likelihood). With the
-    # "edges" model, misses charged at every scan and a chi-square gate it was what kept mirror
-    # modes from drifting apart (maze seeds 1-30: 1.0 -> 23/30 correct, 0.3 -> 27/30). With the
-    # default model it is a hedge against what no model here holds: the dense prior's grid (a
-    # room's best-aligned mode wins over the true one) and views through gaps the three-point
-    # occlusion test misses. Measured on maze seeds 0:50 (README): 1.0 and 0.5 lose 2 of 50
-    # episodes for the entropy baseline, 0.3 none.
+    # exponent on each scan's likelihood (a power likelihood): lower it where your maps or
+    # detector break the model more often than p_detect and clutter_rate say
     likelihood_temper: float = 0.3
     # "fixed": likelihood_temper at every scan; "calibrated": the temper follows how often the
-    # scans surprise the model, from likelihood_temper (its floor) to 1 (m3p.belief.calibration:
-    # the share of evidence the best mode cannot explain against 1 - p_detect, its counts
-    # decaying by calibration_decay a scan from calibration_prior items at the floor's rate)
+    # scans surprise the model, from likelihood_temper up to 1 (m3p.belief.calibration)
     temper_model: str = "fixed"
-    calibration_decay: float = 0.97
-    calibration_prior: float = 20.0
-    # how a missed prediction is charged: "conditioned" (the mode is conditioned on not seeing
-    # it, its Gaussian truncated at the limiting edge, and charged the miss's probability: a
-    # repeat from the same view costs almost nothing), "new_information" (only what a miss adds
-    # to the largest pd already charged for that landmark by that mode since it came into view:
-    # m3p.belief.misses) or "every_scan" (log(1 - pd) at each scan, the paper's reading)
-    miss_charge: str = "conditioned"
-    # "likelihood": a detection is matched where the landmark explains it better than a miss and
-    # clutter do; "chi2": within the gate_prob chi-square gate (a 3.7-sigma detection then costs
-    # a miss and clutter, 7 nats at full strength: maze seed 8 lost its true mode so)
-    gate: str = "likelihood"
-    # how a detection's visibility factor (pd / p_detect: the chance it is in view at all) is
-    # charged: "new_information": a landmark detected at every scan since its account opened is
-    # charged only when its factor falls below the smallest already charged (one latent pose
-    # error decides every scan's visibility: P(in view now | in view at each scan before) =
-    # Phi(min kappa) / Phi(the earlier min kappa)); or "every_scan"
-    hit_charge: str = "new_information"
-    # "new_information": a miss predicted within this squared Mahalanobis distance (under the
-    # predicted S) of the observation its account was charged at is the same view again
-    miss_new_view: float = 1.0
+    calibration_decay: float = 0.97  # "calibrated" only: the surprise counts' decay per scan
+    calibration_prior: float = 20.0  # "calibrated" only: items at the floor's rate a belief starts with
     iekf_iterations: int = 3  # relinearisations of the measurement update (1 = plain EKF)
     merge_mahalanobis: float = 1.0  # merge two modes whose squared distance is below this
     localized_weight: float = 0.99  # localized: one mode with weight >= this (paper)
@@ -172,7 +154,6 @@ class TrackerConfig(_Validated):
     RANGES = {
         "delta_w": dict(lo=0, hi=1, hi_open=True),
         "kappa": dict(lo=0),
-        "gate_prob": dict(lo=0, hi=1, lo_open=True, hi_open=True),
         "p_detect": dict(lo=0, hi=1, lo_open=True, hi_open=True),
         "clutter_rate": dict(lo=0, lo_open=True),
         "edge_range": dict(lo=0),
@@ -181,7 +162,6 @@ class TrackerConfig(_Validated):
         "likelihood_temper": dict(lo=0, lo_open=True, hi=1),
         "calibration_decay": dict(lo=0, hi=1, lo_open=True, hi_open=True),
         "calibration_prior": dict(lo=0, lo_open=True),
-        "miss_new_view": dict(lo=0),
         "merge_mahalanobis": dict(lo=0),
         "localized_weight": dict(lo=0.5, hi=1, hi_open=True),
         "iekf_iterations": dict(lo=1, hi=20, integer=True),
@@ -191,24 +171,12 @@ class TrackerConfig(_Validated):
     }
 
     def _extra_checks(self):
-        if self.temper_model not in ("fixed", "calibrated"):
-            raise ConfigError(f"tracker.temper_model must be 'fixed' or 'calibrated', got {self.temper_model!r}")
-        if self.weight_model not in ("detection", "paper"):
-            raise ConfigError(f"tracker.weight_model must be 'detection' or 'paper', got {self.weight_model!r}")
-        if self.miss_charge not in ("every_scan", "new_information", "conditioned"):
-            raise ConfigError("tracker.miss_charge must be 'every_scan', 'new_information' or 'conditioned', "
-                              f"got {self.miss_charge!r}")
-        if self.visibility_model not in ("edges", "pose"):
-            raise ConfigError(f"tracker.visibility_model must be 'edges' or 'pose', got {self.visibility_model!r}")
-        if self.hit_charge not in ("every_scan", "new_information"):
-            raise ConfigError(f"tracker.hit_charge must be 'every_scan' or 'new_information', got {self.hit_charge!r}")
-        if self.hit_charge == "new_information" and self.miss_charge == "new_information":
-            raise ConfigError("tracker.hit_charge 'new_information' cannot be combined with tracker.miss_charge "
-                              "'new_information' (one account per landmark): set tracker.hit_charge to 'every_scan'")
-        if self.gate not in ("chi2", "likelihood"):
-            raise ConfigError(f"tracker.gate must be 'chi2' or 'likelihood', got {self.gate!r}")
-        if self.miss_charge == "conditioned" and self.visibility_model != "pose":
-            raise ConfigError("tracker.miss_charge 'conditioned' needs tracker.visibility_model 'pose'")
+        _choice(self.SECTION, "temper_model", self.temper_model, ("fixed", "calibrated"))
+        _choice(self.SECTION, "weight_model", self.weight_model, ("detection", "paper"))
+        if self.weight_model != "paper":
+            _unused_unless(self, ("kappa",), "weight_model is 'paper'")
+        if self.temper_model != "calibrated":
+            _unused_unless(self, ("calibration_decay", "calibration_prior"), "temper_model is 'calibrated'")
 
 
 @dataclass(frozen=True)
@@ -269,13 +237,11 @@ class InitConfig(_Validated):
     min_landmarks: int = 2  # turn in place until this many landmarks were seen (and modes few)
     max_modes_to_plan: int = 12  # keep turning in place while more modes than this remain
     max_turn_steps: int = 210  # at most this many in-place turning steps (one full turn)
-    # one view of one wall leaves heading and sideways position trading off (errors of 0.1 m
-    # and 0.14 rad seen); 0.03 / 0.03 turns until that is gone (36/36 init poses within
-    # 0.1 m / 0.1 rad) but measured worse end to end (24/30 vs 27/30 on maze seeds 1-30)
+    # one view of one wall leaves heading and sideways position trading off; turning until that
+    # is gone costs more time than it saves (docs/design.md)
     max_heading_std: float = 0.5  # rad: keep turning while a mode's heading is less sure than this
     max_position_std: float = 1.0  # m: keep turning while a mode's position is less sure than this
-    # exponent on the scans' likelihood during initialization; full strength (the paper) gave
-    # 24/30 on maze seeds 1-30, the tracker's tempered 0.3 gave 27/30
+    # exponent on the scans' likelihood during initialization (1 is the paper's full strength)
     likelihood_temper: float = 0.3
 
     SECTION = "init"
@@ -307,7 +273,7 @@ class GraphConfig(_Validated):
     RANGES = {"n_nodes": dict(lo=2, integer=True), "seed": dict(lo=0, integer=True)}
 
 
-OBJECTIVES = ("gain", "rate", "entropy_rate")  # PlannerConfig.objective (m3p.planning.infogain.objective_score)
+OBJECTIVES = ("gain", "entropy_rate")  # PlannerConfig.objective (m3p.planning.infogain.objective_score)
 
 
 @dataclass(frozen=True)
@@ -323,10 +289,9 @@ class PlannerConfig(_Validated):
     rrt_range: float = 0.3  # m, RRT* extension length
     clearance_margin: float = 0.015  # m, planned paths keep radius + this from walls
     # M3P's grid paths keep a berth where they can: radius + clearance_margin + path_berth +
-    # berth_sigmas x the mode's position std (rounded up to 1 cm, at most 0.1 m), a metre inside
-    # it costing the search berth_cost metres (m3p.planning.berth). Maze seeds 0:40, median time
-    # to localize: no berth 13.85 s; berth_cost 1.25 14.15, 1.5 14.30, 4 14.70; path_berth 0.03
-    # 16.25 (with 4). path_berth = berth_sigmas = 0: the margin alone
+    # berth_sigmas x the mode's position std (at most 0.1 m), a metre inside it costing the
+    # search berth_cost metres (m3p.planning.berth); raise them for a robot that tracks its path
+    # loosely, path_berth = berth_sigmas = 0 for the margin alone
     path_berth: float = 0.0  # m
     berth_sigmas: float = 2.0
     berth_cost: float = 1.25
@@ -334,23 +299,20 @@ class PlannerConfig(_Validated):
     heading_gain: float = 1.5  # 1/s, turn rate per rad of heading error
     collision_check_steps: int = 10  # replan when a mode is expected to collide within this
     time_weight: float = 1e-3  # tie-break: score minus this per expected second
-    # "gain": the paper's score, expected modes removed (minus c_fail / T); "rate": that gain
-    # per second of the candidate's expected duration plus rate_offset; "entropy_rate": the
-    # expected decrease of the mode weights' entropy per second of expected duration plus
-    # rate_offset, minus c_fail / T (m3p.planning.infogain.objective_score)
+    # "gain": the paper's score, expected modes removed minus c_fail / T (to reproduce the
+    # paper); "entropy_rate": the expected decrease of the weights' entropy per second of the
+    # candidate's expected duration plus rate_offset, minus c_fail / T (faster to localize)
     objective: str = "gain"
-    rate_offset: float = 1.0  # s: the stop, the replan and the scans a decision costs besides its motion
+    # objective "entropy_rate" only: s a decision costs besides its motion (the stop, the replan, the scans)
+    rate_offset: float = 1.0
     # also weigh the local motion set (m3p.planning.motions: turns in place and 0.3-1 m moves
     # in 8 directions from the heaviest mode) beside the targets' candidates
     local_motions: bool = False
     max_targets_per_mode: int = 2  # candidates per mode (best targets by Alg. 2 + tie-breaks)
     # rollouts are exact (the tracker on candidates x modes mixtures) while candidates x modes^2
     # (mode-states per rollout step) stays at or under this; above, the gain is estimated by
-    # counting the hypotheses each candidate leaves (m3p.planning.counting). The cost of exact
-    # rollouts grows with it: 16 modes and 32 candidates (8,192) replan in about 1.3 s, 32
-    # modes and 61 candidates (62,464) in 13 s, so 10,000 keeps an exact replan near 2 s on a
-    # 2-core machine; the maze, the offices and 4 x 4 rooms (at most 16 modes planned) stay
-    # exact. 150,000 before (replans of up to 18 s on rooms 8 x 8)
+    # counting the hypotheses each candidate leaves (m3p.planning.counting). A replan's time
+    # grows with it (docs/performance.md): lower it on a slower computer
     exact_rollout_limit: int = 10_000
     # a belief wider than this is planned on its heaviest modes only (candidates, truths and
     # rollouts), which bounds a replan's memory and time; the tracker keeps every mode
@@ -384,8 +346,9 @@ class PlannerConfig(_Validated):
     def _extra_checks(self):
         if not isinstance(self.local_motions, bool):
             raise ConfigError(f"planner.local_motions must be true or false, got {self.local_motions!r}")
-        if self.objective not in OBJECTIVES:
-            raise ConfigError(f"planner.objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+        _choice(self.SECTION, "objective", self.objective, OBJECTIVES)
+        if self.objective != "entropy_rate":
+            _unused_unless(self, ("rate_offset",), "objective is 'entropy_rate'")
 
 
 @dataclass(frozen=True)

@@ -70,8 +70,8 @@ def _section(obj, section: str, values: dict, source: str):
             raise ConfigError(f"{source}: {section}.{key}: set by the option {BY_OPTION[section, key]}")
         default = known[key]
         if not _fits(value, default):
-            raise ConfigError(f"{source}: {section}.{key}: must be {_KIND.get(type(default), 'a ' + type(default).__name__)}, "
-                              f"got {value!r}")
+            kind = _KIND.get(type(default), "a " + type(default).__name__)
+            raise ConfigError(f"{source}: {section}.{key}: must be {kind}, got {value!r}")
     try:
         return dataclasses.replace(obj, **values)
     except ConfigError as e:

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .jit import available as jit_available, njit
+from .jit import njit
 
 TWO_PI = 2.0 * np.pi
 
@@ -77,15 +77,12 @@ def point_segment_distance(points, segments):
 
 def nearest_segment_distance(points, segments):
     """(N,) distance from each point (N, 2) to the nearest of segments (K, 4): the row minimum
-    of :func:`point_segment_distance`, compiled without its (N, K) temporaries where numba is
-    installed (the same operations, so the same bits)."""
+    of :func:`point_segment_distance`, compiled without its (N, K) temporaries."""
     p = np.ascontiguousarray(np.asarray(points, dtype=float)[:, :2])
     s = np.ascontiguousarray(segments, dtype=float)
     if len(s) == 0:
         return np.full(len(p), np.inf)
-    if jit_available():
-        return _nearest_segment_distance(p, s)
-    return point_segment_distance(p, s).min(axis=1)
+    return _nearest_segment_distance(p, s)
 
 
 @njit

@@ -1,8 +1,7 @@
-"""numba's ``njit`` where numba is installed (it is a dependency of m3p), or nothing.
+"""numba's ``njit`` and ``vectorize`` with m3p's defaults, and the thread pool the kernels' blocks run on.
 
-Each compiled kernel in m3p has a numpy twin that the tests hold equal to it; without numba the
-callers take the numpy path (``available()`` is False) and the decorator leaves the plain
-Python function, which nothing calls in a hot loop. Compiled code is cached beside the source.
+Every kernel of m3p is compiled by numba (a dependency); compiled code is cached beside the
+source. Each kernel's independent check is a plain numpy reference in ``tests/reference.py``.
 """
 
 from __future__ import annotations
@@ -10,30 +9,18 @@ from __future__ import annotations
 import os
 from concurrent.futures import ThreadPoolExecutor
 
-try:
-    import numba as _numba
-except ImportError:  # pragma: no cover - exercised only where numba is missing
-    _numba = None
-
-
-def available() -> bool:
-    return _numba is not None
+import numba as _numba
 
 
 def njit(fn=None, **kw):
-    """``numba.njit(cache=True, **kw)``, or the function unchanged without numba."""
+    """``numba.njit(cache=True, **kw)``."""
     if fn is None:
         return lambda f: njit(f, **kw)
-    if _numba is None:
-        return fn
     return _numba.njit(cache=True, **kw)(fn)
 
 
 def ufunc(signature: str):
-    """``numba.vectorize([signature], cache=True)``: a numpy ufunc compiled from a scalar
-    function; without numba, None (the caller keeps numpy's own)."""
-    if _numba is None:
-        return lambda fn: None
+    """``numba.vectorize([signature], cache=True)``: a numpy ufunc compiled from a scalar function."""
     return lambda fn: _numba.vectorize([signature], cache=True)(fn).ufunc  # the plain ufunc: numpy's call cost
 
 

@@ -53,10 +53,10 @@ def _agent_cycles(agent, env, steps: int):
         if agent.localized:
             break
         det, odom, bumped = env.step(cmd)
-        n = len(agent.decisions)
+        n = agent.replans
         t0 = time.perf_counter()
         cmd = agent.step(det, odom, bumped)
-        (replan if len(agent.decisions) > n else track).append(time.perf_counter() - t0)
+        (replan if agent.replans > n else track).append(time.perf_counter() - t0)
     return replan, track
 
 
@@ -161,7 +161,7 @@ def _building_scale(log, repeats: int = 1, cfg=None) -> dict:
     w144 = world_from_dict(d12, source="rooms-12x12")
     ctx = make_context(w144, cfg)
     ctx.graph
-    w, h, c, v = 1.2, 1.2, 0.7, 0.7  # the generator's room layout, scale 1
+    w, h, c = 1.2, 1.2, 0.7  # the generator's room layout, scale 1
     p = np.array(d12["start_pose"], dtype=float)
     means = np.array([[p[0] + k * w, p[1] + r * (h + c), p[2]] for r in range(12) for k in range(12)])
     b = GaussianMixtureBelief.uniform(means, np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2]))

@@ -37,6 +37,7 @@ def _q(vals):
 
 
 def success(r) -> bool:
+    """An episode's success: localized correctly without a contact."""
     return bool(r.get("correct")) and r.get("collisions", 1) == 0 and "error" not in r
 
 
@@ -96,6 +97,7 @@ def summarize(records) -> dict:
 
 
 def bench_json(stats) -> dict:
+    """The per-world, per-planner figures of ``m3p bench --json``."""
     return {"worlds": {w: {"planners": {p: {
         "episodes": s["episodes"], "success_rate": round(s["success_rate"], 4),
         "median_time_to_localize_s": s["time_to_localize_q"][1],

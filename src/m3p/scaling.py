@@ -140,7 +140,8 @@ def run_scaling(log=lambda s: None) -> dict:
         inits.append(_isolated(_init_point, rows, cols))
         r = inits[-1]
         log(f"init rooms {r['rooms']} ({r['free_area_m2']:.0f} m^2): precompute {r['precompute_s']:.1f} s, "
-            f"initialization {r['init_s']:.1f} s ({r['prior_modes']} -> {r['modes_left']} modes), peak {r['peak_mb']:.0f} MB")
+            f"initialization {r['init_s']:.1f} s ({r['prior_modes']} -> {r['modes_left']} modes), "
+            f"peak {r['peak_mb']:.0f} MB")
     fits = {
         "replan_s_vs_modes": growth([r["modes"] for r in replans], [r["replan_s"] for r in replans]),
         "replan_s_vs_modes_up_to_planned": growth([r["modes"] for r in replans[:2]], [r["replan_s"] for r in replans[:2]]),

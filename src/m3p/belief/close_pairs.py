@@ -4,38 +4,30 @@ distance d^2 = r^T (P_i + P_j)^-1 r is below the threshold (r the pose residual,
 Candidates first: for S positive definite, r^T S^-1 r >= r_k^2 / S_kk, so a merging pair is
 within sqrt(threshold * S_kk) <= sqrt(2 threshold max P_kk) in every coordinate, a box of one
 unit in coordinates scaled by that bound (periodic in heading). Each candidate is then tested
-exactly. Two searches give the same pairs (``tests/test_kernels.py``): a compiled one over a
-grid of unit cells (a mode against the modes of its own and the neighbouring cells, tested as it
-goes: a dense prior's 10^7 candidates never exist at once), and, where numba is missing, a
-KD-tree box query in slabs of x with the exact test in numpy chunks.
+exactly, by a compiled search over a grid of unit cells (a mode against the modes of its own and
+the neighbouring cells, tested as it goes: a dense prior's 10^7 candidates never exist at once);
+``tests/test_kernels.py`` holds it to a KD-tree's pairs.
 """
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..geometry import TWO_PI, pose_residual, wrap_scalar
-from ..jit import available as jit_available, njit
-
-PAIR_CHUNK = 250_000  # candidate pairs tested at a time (a dense prior has 10^7; 54 MB of temporaries)
-SLAB_POINTS = 200_000  # modes per slab of the candidate-pair search (about: slabs are at least a box wide)
+from ..jit import njit
 
 
-def close_pairs(means, covs, threshold, compiled: bool | None = None):
-    """Every pair (i < j) with d^2 < threshold: (i, j) arrays, in no particular order.
-    ``compiled`` chooses the search (default: the compiled one where numba is installed)."""
+
+def close_pairs(means, covs, threshold):
+    """Every pair (i < j) with d^2 < threshold: (i, j) arrays, in no particular order."""
     M = len(means)
     if M <= 256:
         i, j = np.triu_indices(M, 1)
         close = _close(means, covs, i, j, threshold)
         return i[close], j[close]
     pts, th_box, periodic = _scaled(means, covs, threshold)
-    if jit_available() if compiled is None else compiled:
-        return _grid_search(pts, th_box, periodic, means, covs, threshold)
-    return _tree_search(pts, th_box, periodic, means, covs, threshold)
+    return _grid_search(pts, th_box, periodic, means, covs, threshold)
 
 
 def _scaled(means, covs, threshold):
@@ -135,37 +127,6 @@ def _close_one(means, covs, i, j, threshold):
                        covs[i, 1, 1] + covs[j, 1, 1], covs[i, 1, 2] + covs[j, 1, 2], covs[i, 2, 2] + covs[j, 2, 2],
                        means[i, 0] - means[j, 0], means[i, 1] - means[j, 1], wrap_scalar(means[i, 2] - means[j, 2]))
     return q < threshold
-
-
-def _tree_search(pts, th_box, periodic, means, covs, threshold):
-    """The numpy search: a KD-tree box query, in slabs of x at least one box wide (each slab
-    with the next), so that a dense prior's 10^7 candidate pairs never exist at once."""
-    M = len(means)
-    width = max(1.0, float(pts[:, 0].max()) * SLAB_POINTS / M)
-    slab = np.floor(pts[:, 0] / width).astype(np.int64)
-    order = np.argsort(slab, kind="stable")
-    bounds = np.searchsorted(slab[order], np.arange(slab.max() + 3))
-    out_i, out_j = [], []
-    for s in range(int(slab.max()) + 1):
-        mine = order[bounds[s]:bounds[s + 1]]
-        if len(mine) == 0:
-            continue
-        sub = order[bounds[s]:bounds[s + 2]]  # this slab and the next
-        tree = cKDTree(pts[sub], boxsize=[np.inf, np.inf, th_box]) if periodic else cKDTree(pts[sub, :2])
-        pairs = tree.query_pairs(1.0, p=np.inf, output_type="ndarray")
-        del tree
-        pairs = pairs[pairs.min(axis=1) < len(mine)]  # one end in this slab (the rest: the next slab's)
-        a, b = sub[pairs[:, 0]], sub[pairs[:, 1]]
-        i, j = np.minimum(a, b), np.maximum(a, b)
-        for k in range(0, len(i), PAIR_CHUNK):
-            c = slice(k, k + PAIR_CHUNK)
-            close = _close(means, covs, i[c], j[c], threshold)
-            out_i.append(i[c][close])
-            out_j.append(j[c][close])
-    if not out_i:
-        e = np.zeros(0, dtype=np.int64)
-        return e, e.copy()
-    return np.concatenate(out_i), np.concatenate(out_j)
 
 
 def _close(means, covs, i, j, threshold):

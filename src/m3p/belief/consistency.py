@@ -19,6 +19,8 @@ from ..config import DetectorConfig
 
 
 class KidnapDetector:
+    """Page's CUSUM tests over scans (and bumps) of the evidence no mode explains: fires when the
+    belief has lost the truth (DetectorConfig)."""
     def __init__(self, cfg: DetectorConfig):
         self.cfg = cfg
         # log-likelihood ratio (lost vs tracking) of one unexplained and one explained item

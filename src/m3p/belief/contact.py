@@ -7,9 +7,9 @@ Each such mode is conditioned on the contact: with n the unit normal of the near
 moved mean and c that pose's clearance, the truth's position satisfies
 n . (x - mu) <= radius - c (the constraint linearised at the mean), and the Gaussian is
 truncated to that half-plane (its moments matched). Without it, a path planned from the
-uncorrected mean grazed the same wall at the same place after every back-off: a bump loop that
-the kidnap detector cannot see, because a mode foresaw every bump (rooms 8 x 8 seed 14: 37
-bumps).
+uncorrected mean grazes the same wall at the same place after every back-off: a bump loop that
+the kidnap detector cannot see, because a mode foresaw every bump (docs/design.md, *A bumper
+contact*).
 """
 
 from __future__ import annotations

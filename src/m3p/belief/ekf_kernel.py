@@ -1,13 +1,8 @@
-"""The tracker's measurement update, compiled: each mode's iterated EKF over its matched pairs
-in one loop, instead of stacking every mode's pairs into padded (2 k_max x 2 k_max) systems.
-
-:meth:`MultiHypothesisTracker._ekf_update` (its numpy path) stacks the pairs of every mode
-into one measurement, pads to the largest count and solves the batch with LAPACK; on the
-planner's small batches the padding and the per-call overhead are the cost. This kernel does
-the same update mode by mode: the same relinearisations, the same Joseph form, its systems
-solved by Cholesky (S = H P H^T + R is positive definite), so that it equals the numpy path to
-round-off, not bit for bit (``tests/test_kernels.py``). Where numba is missing, the tracker
-keeps its numpy path.
+"""The tracker's measurement update, compiled (a building block of :mod:`m3p.belief.step_kernel`):
+each mode's iterated EKF over its matched pairs stacked into one measurement, relinearised
+``iekf_iterations`` times about the new estimate, with the Joseph form P = (I - K H) P (I -
+K H)^T + K R K^T (it keeps P symmetric PD where the short form loses it to round-off) and its
+systems solved by Cholesky (S = H P H^T + R is positive definite).
 """
 
 from __future__ import annotations
@@ -18,15 +13,6 @@ import numpy as np
 
 from ..geometry import wrap_scalar
 from ..jit import njit
-
-
-def iekf_update(fm, fP, modes, start, lxy, z, r_var, iterations: int):
-    """Update modes ``modes`` (n,) of fm (N, 3) / fP (N, 3, 3) in place with their matched
-    pairs, rows start[g]:start[g + 1] of lxy (K, 2) (the landmarks), z (K, 2) (the
-    observations) and r_var (K, 2) (the diagonal of R)."""
-    _iekf(fm, fP, np.ascontiguousarray(modes, dtype=np.int64), np.ascontiguousarray(start, dtype=np.int64),
-          np.ascontiguousarray(lxy, dtype=float), np.ascontiguousarray(z, dtype=float),
-          np.ascontiguousarray(r_var, dtype=float), max(1, int(iterations)))
 
 
 @njit

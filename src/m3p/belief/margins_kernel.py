@@ -1,14 +1,10 @@
-"""The pose margins of the tracker's predicted pairs and the conditioning on misses, compiled.
+"""The pose margins of the tracker's predicted pairs and the conditioning on misses, compiled
+(the building blocks of :mod:`m3p.belief.step_kernel`; the model is :mod:`m3p.belief.visibility`'s).
 
-:func:`m3p.belief.visibility.pose_margins` and :func:`~m3p.belief.visibility.condition_on_misses`
-run some sixty numpy calls per tracker step (the occlusion edge's bisection alone calls the
-occlusion test seven times, and the misses are conditioned in rounds, one miss per mode a
-round); on the planner's rollouts, a few thousand pairs a step, their per-call overhead is the
-cost, and on a dense belief their temporaries. These kernels do the same arithmetic pair by pair:
-the same margins, the same bisection of the shadow's edge, the same sequential conditioning
-(a mode's misses one after another, in pair order). The normal distribution's tails come from
-``math.erfc`` here and from scipy's ``ndtr``/``log_ndtr`` there, so the two paths are equal to
-round-off, not bit for bit (``tests/test_kernels.py``).
+Per pair: the range, field-of-view and occlusion margins at the predicted mean, their std in
+the pose, the detection probability, the bisection of the occluder's shadow edge; per mode, its
+misses conditioned one after another, in pair order. The normal distribution's tails come from
+``math.erfc``.
 """
 
 from __future__ import annotations
@@ -18,7 +14,7 @@ import math
 import numpy as np
 
 from ..geometry import wrap_scalar
-from ..jit import blocks_in_threads, njit
+from ..jit import njit
 from ..models.visibility_kernel import _occluded
 
 SQRT1_2 = 1.0 / math.sqrt(2.0)
@@ -56,7 +52,11 @@ def _seen(px, py, nx, ny, offset, l, occ):
 
 @njit
 def _shadow_edge(px, py, l, shift, occ, iterations):
-    """LandmarkSensor.shadow_edge for one pair: (side, dist)."""
+    """Where the edge of an occluder's shadow lies for a pair seen from the pose and one point
+    shifted sideways by ``shift``, or from one shifted point only: (side, dist), the landmark
+    in sight from the pose moved by ``d`` along the left normal of the line of sight where
+    ``side * d`` exceeds ``-dist`` if it is in sight from the pose itself, or ``dist`` if not;
+    ``dist`` in (0, shift) by bisection. side 0: no such edge."""
     lm_xy = occ[0]
     dx, dy = lm_xy[l, 0] - px, lm_xy[l, 1] - py
     rr = max(math.hypot(dx, dy), 1e-9)
@@ -101,30 +101,6 @@ def _margins(fm, fP, pf, pl, zhat, Sx, clear, shift, max_range, half_fov, e2, p_
         kappa[k, 2] = m[k, 2] / math.sqrt(max(v2 + e2[2], 1e-24))
         other[k] = p_detect * (1.0 if linear else clear[k])
         pd[k] = other[k] * _ndtr(kappa[k, 0]) * _ndtr(kappa[k, 1]) * _ndtr(kappa[k, 2])
-
-
-def margins(fm, fP, pf, pl, zhat, Sx, clear, shift, max_range: float, half_fov: float, e2, p_detect: float,
-            no_edge: float, occ):
-    """Per pair k (mode pf[k] of fm (N, 3) / fP (N, 3, 3), landmark pl[k]): the margins m (P, 3),
-    kappa (P, 3), ``other`` (P,), pd (P,) and the occlusion edge's normal (P, 2) of
-    :func:`m3p.belief.visibility.pose_margins`. ``occ``: the sensor's occlusion arrays
-    (:meth:`m3p.models.sensor.LandmarkSensor.occlusion_arrays`)."""
-    n = len(pf)
-    m, kappa, occ_normal = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 2))
-    other, pd = np.empty(n), np.empty(n)
-    fm, fP = np.ascontiguousarray(fm), np.ascontiguousarray(fP)
-    pf, pl = np.ascontiguousarray(pf, dtype=np.int64), np.ascontiguousarray(pl, dtype=np.int64)
-    zhat, Sx = np.ascontiguousarray(zhat), np.ascontiguousarray(Sx)
-    clear, shift = np.ascontiguousarray(clear, dtype=float), np.ascontiguousarray(shift, dtype=float)
-    e2 = np.asarray(e2, dtype=float)
-
-    def block(a, b):  # each pair's outputs its own rows: blocks write disjoint slices
-        _margins(fm, fP, pf[a:b], pl[a:b], zhat[a:b], Sx[a:b], clear[a:b], shift[a:b], float(max_range),
-                 float(half_fov), e2, float(p_detect), float(no_edge), occ, m[a:b], kappa[a:b], other[a:b],
-                 pd[a:b], occ_normal[a:b])
-
-    blocks_in_threads(block, n)
-    return m, kappa, other, pd, occ_normal
 
 
 @njit(nogil=True)
@@ -177,22 +153,3 @@ def _condition_one(fm, fP, fm0, f, J, m0, e2, log_c, PJ, d):
             fP[f, a, b] = v
             fP[f, b, a] = v
     return log_z
-
-
-def condition_all(fm, fP, pf, missed, mg, log_miss, min_pd: float):
-    """The compiled :func:`m3p.belief.visibility.condition_on_misses` (same arguments and
-    results): each mode's misses conditioned one after another, in pair order."""
-    fm0 = np.ascontiguousarray(fm)
-    fm, fP, log_miss = fm0.copy(), np.ascontiguousarray(fP).copy(), np.array(log_miss, dtype=float)
-    pf, missed = np.ascontiguousarray(pf, dtype=np.int64), np.ascontiguousarray(missed)
-    pd, kappa, m0, other = (np.ascontiguousarray(a) for a in (mg.pd, mg.kappa, mg.m, mg.other))
-    H, side, occ_normal = (np.ascontiguousarray(a) for a in (mg.H, mg.side, mg.occ_normal))
-    e2 = np.asarray(mg.e2, dtype=float)
-
-    def block(a, b):  # blocks of whole modes: a mode's misses stay in order, in one thread
-        _condition_all(fm, fP, fm0, pf[a:b], missed[a:b], pd[a:b], float(min_pd), kappa[a:b], m0[a:b], e2,
-                       other[a:b], H[a:b], side[a:b], occ_normal[a:b], log_miss[a:b])
-
-    sorted_modes = len(pf) < 2 or bool(np.all(pf[1:] >= pf[:-1]))
-    blocks_in_threads(block, len(pf), cut=lambda i: int(np.searchsorted(pf, pf[i]))) if sorted_modes else block(0, len(pf))
-    return fm, fP, log_miss

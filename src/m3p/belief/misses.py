@@ -1,21 +1,14 @@
-"""Negative information counted once: what has been charged for each (mode, landmark) miss.
+"""What has been charged for each (mode, landmark): the accounts of a detection's visibility.
 
-A mode that predicts a landmark it then does not see is charged ``log(1 - pd)``. Scans of a
-robot that stands still, or creeps, are not independent evidence about that miss: the mode's
-error that put the landmark in its view persists from scan to scan, and so does the robot's
-view. Charging every scan, twenty still scans of an empty wall prune a mode 2 cm from the
-truth (maze seed 22). Charging only the new information: a mode's account for a landmark holds
-the largest detection probability already charged and the predicted observation ``zhat``
-(range, bearing) it was charged at. A miss predicted at much the same observation (squared
-Mahalanobis distance under the predicted S within ``TrackerConfig.miss_new_view``) costs only
-``log(1 - pd) - log(1 - pd_charged)``, what it adds; a miss predicted at a different
-observation (the robot moved: a new view) is new evidence, charged in full, and the account
-restarts there. A detection of the landmark, or its leaving the mode's predicted view, closes
-the account.
+One latent pose error decides whether a landmark is in view at every scan, so a landmark
+detected at every scan since its account opened is charged its visibility factor (pd /
+p_detect) only where that falls below the smallest already charged (m3p.belief.step_kernel's
+charges; docs/design.md, *Evidence*). An account closes when the landmark leaves the mode's
+predicted view.
 
 :class:`MissLedger` holds the accounts sparsely, as sorted keys ``mode * L + landmark`` (L the
-number of landmarks) and the probability charged, so a prior of a million modes costs only
-the pairs it predicts. ``mode`` is a flat mode index inside a batch step, or a mode id in a
+number of landmarks) and the factor charged, so a prior of a million modes costs only the
+pairs it predicts. ``mode`` is a flat mode index inside a batch step, or a mode id in a
 belief; :meth:`remap` moves the accounts between the two.
 """
 
@@ -29,9 +22,8 @@ import numpy as np
 @dataclass(frozen=True)
 class MissLedger:
     keys: np.ndarray  # (K,) int64, sorted: mode * L + landmark
-    pd: np.ndarray  # (K,) the detection probability already charged
-    z: np.ndarray  # (K, 2) the predicted observation (range m, bearing rad) it was charged at;
-    # (K, 0) for the accounts of detections' visibility, which keep no observation
+    pd: np.ndarray  # (K,) the smallest visibility factor already charged
+    z: np.ndarray  # (K, 0): no observation is kept (kept as a column block for the ledger's operations)
 
     @staticmethod
     def empty() -> "MissLedger":

@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.special import logsumexp
 
-from ..geometry import pose_residual, wrap_angle, wrap_scalar
-from ..jit import available as jit_available, njit
+from ..geometry import wrap_angle, wrap_scalar
+from ..jit import njit
 from .close_pairs import close_pairs
 from .misses import MissLedger
 
@@ -51,20 +51,25 @@ class GaussianMixtureBelief:
 
     @property
     def weights(self):
+        """(M,) the mode weights, linear."""
         return np.exp(self.log_weights)
 
     def best(self) -> int:
+        """The index of the heaviest mode."""
         return int(np.argmax(self.log_weights))
 
     def is_localized(self, threshold: float) -> bool:
+        """Whether one mode holds at least ``threshold`` of the weight."""
         return len(self) >= 1 and float(np.exp(self.log_weights.max())) >= threshold
 
     def subset(self, keep):
+        """The modes ``keep`` (a boolean mask or indices), weights renormalised, their accounts kept."""
         keep = np.asarray(keep)
         return GaussianMixtureBelief(self.means[keep], self.covs[keep], self.log_weights[keep], self.beta[keep],
                                      self.ids[keep], self.misses)
 
     def copy(self):
+        """An independent copy."""
         return self.subset(np.arange(len(self)))
 
     def check_invariants(self, tol: float = 1e-6):
@@ -97,45 +102,14 @@ def merge_modes(means, covs, log_weights, beta, threshold: float, ids=None):
     del i, j, first  # (a dense prior's pairs: tens of MB each)
     # greedy by weight: the heaviest mode absorbs its unabsorbed lighter neighbours, in weight
     # order; an absorbed mode goes to its heaviest leader neighbour
-    greedy = _greedy_owner if jit_available() else _greedy_owner_rounds
-    owner = greedy(M, heavy, light, order, rank)
+    owner = _greedy_owner(M, heavy, light, order, rank)
     groups = np.unique(owner)
     inv = np.searchsorted(groups, owner)
     lw_group = np.full(len(groups), -np.inf)
     np.logaddexp.at(lw_group, inv, log_weights)
     wn = np.exp(log_weights - lw_group[inv])  # weight within its group
-    moments = _group_moments if jit_available() else _group_moments_numpy
-    out_mu, out_P, out_beta = moments(means, covs, beta, groups, inv, wn)
+    out_mu, out_P, out_beta = _group_moments(means, covs, beta, groups, inv, wn)
     return out_mu, out_P, lw_group, out_beta, ids[groups], int(M - len(groups))
-
-
-def _greedy_owner_rounds(M, heavy, light, order, rank):
-    """The greedy merge's owner of every mode (itself for a leader), computed in rounds of array
-    operations: a mode is a leader when no heavier neighbour is undecided or a leader; the same
-    result as the sequential greedy (:func:`_greedy_owner`)."""
-    UNDECIDED, LEADER, ABSORBED = 0, 1, 2
-    state = np.zeros(M, dtype=np.int8)
-    eh, el = heavy, light
-    while True:
-        und = state == UNDECIDED
-        if not und.any():
-            break
-        live = und[el]  # an edge whose lighter end is decided can change nothing any more
-        eh, el = eh[live], el[live]
-        blocked = np.zeros(M, dtype=bool)
-        blocked[el[und[eh]]] = True
-        new = und & ~blocked
-        state[new] = LEADER
-        hit = new[eh] & (state[el] == UNDECIDED)
-        state[el[hit]] = ABSORBED
-    owner = np.arange(M)
-    e = (state[heavy] == LEADER) & (state[light] == ABSORBED)
-    h, l = heavy[e], light[e]
-    first = np.lexsort((rank[h], l))
-    h, l = h[first], l[first]
-    keep = np.r_[True, l[1:] != l[:-1]]
-    owner[l[keep]] = h[keep]
-    return owner
 
 
 @njit
@@ -164,25 +138,6 @@ def _greedy_owner(M, heavy, light, order, rank):
                 absorbed[l] = True
                 owner[l] = m
     return owner
-
-
-def _group_moments_numpy(means, covs, beta, groups, inv, wn):
-    """Moment matching of each group (mode m in group inv[m], weight wn[m] within it, led by
-    mode groups[g]): (means (G, 3), covs (G, 3, 3), beta (G,))."""
-    ref = means[groups[inv]]
-    d = pose_residual(means, ref)
-    mean_d = np.zeros((len(groups), 3))
-    np.add.at(mean_d, inv, wn[:, None] * d)
-    out_mu = means[groups] + mean_d
-    out_mu[:, 2] = wrap_angle(out_mu[:, 2])
-    dd = pose_residual(means, out_mu[inv])
-    spread = covs + dd[:, :, None] * dd[:, None, :]
-    out_P = np.zeros((len(groups), 3, 3))
-    np.add.at(out_P, inv, wn[:, None, None] * spread)
-    out_P = 0.5 * (out_P + np.swapaxes(out_P, 1, 2))
-    out_beta = np.zeros(len(groups))
-    np.add.at(out_beta, inv, wn * beta)
-    return out_mu, out_P, out_beta
 
 
 @njit

@@ -1,21 +1,12 @@
-"""The tracker's whole scan step fused into compiled calls.
+"""The tracker's scan step, compiled: one call per block of modes.
 
-:meth:`MultiHypothesisTracker.step_batch` chains seven compiled kernels (prediction,
-visibility, the pairs' Gaussians, the pose margins, the gate, the conditioning on misses, the
-iterated EKF) with some sixty numpy calls between them. On the planner's rollouts most steps
-carry a few dozen mode-states, and there the glue, not the arithmetic, is the cost: about
-0.45 ms a step of which the kernels' own work is a tenth. This module runs the same kernels
-and the same glue, numpy's operations in numpy's order (numpy's pairwise sum included), in
-one call per block of modes: a large batch's modes are split into contiguous blocks run on
-the cores (each mode's step is its own), then the weights are normalised over whole
-mixtures. The same numbers to the bit as the chain (``tests/test_kernels.py``).
-
-It serves the tracker's default evidence model only (``visibility_model`` "pose",
-``weight_model`` "detection", ``miss_charge`` "conditioned", ``gate`` "likelihood",
-``hit_charge`` "new_information"; :func:`supports`). A mode with competing same-id pairs (two
-landmarks of one id in view, or two detections of one id) needs scipy's assignment: the kernel
-reports it and the tracker takes its chain for that scan. ``ENABLED = False`` makes the
-tracker keep its chain always (the tests' reference).
+Prediction, the soft visibility of every (mode, landmark) pair, the pairs' Gaussians, the pose
+margins, the gate, the association (the optimal assignment where one id is in view twice), the
+conditioning on misses, the charges of the detections and the iterated EKF, for every mode of
+B independent mixtures; a large batch's modes in contiguous blocks on the cores (each mode's
+step is its own), then the weights normalised over whole mixtures. The executor (B = 1) and
+the planner's rollouts call it alike. Its independent check is the plain numpy reference in
+``tests/reference.py`` (``tests/test_kernels.py``, to round-off).
 """
 
 from __future__ import annotations
@@ -36,13 +27,7 @@ from .misses import MissLedger
 from .pairs_kernel import _gate, _gaussians
 from .visibility import MIN_PD, NO_EDGE
 
-ENABLED = True
-
-
-def supports(cfg) -> bool:
-    """Whether the fused step implements the tracker configuration ``cfg``."""
-    return (cfg.visibility_model == "pose" and cfg.weight_model == "detection" and cfg.miss_charge == "conditioned"
-            and cfg.gate == "likelihood" and cfg.hit_charge == "new_information")
+BIG_COST = 1e9  # the assignment's cost of a pair outside the gate (never kept)
 
 
 class Constants(NamedTuple):
@@ -80,6 +65,8 @@ class Constants(NamedTuple):
     n_lm: int
     L: int  # landmarks of the accounts' keys (mode * L + landmark)
     iterations: int
+    paper: int  # TrackerConfig.weight_model "paper": Eq. 4-5 and Alg. 3's gamma
+    kappa: float
 
 
 def constants(tracker, range_reach: float, heading_cap: float, shift_cap: float, log_2pi: float) -> tuple:
@@ -97,8 +84,8 @@ def constants(tracker, range_reach: float, heading_cap: float, shift_cap: float,
          tracker.log_clutter, MIN_PD, cfg.sure_miss_pd, libm.log(cfg.p_detect), libm.log(cfg.delta_w), log_2pi,
          s._cos_incidence, s._tol, b[0], b[1], s.PVS_CELL, s.PVS_SHIFT]
     i = [pvs and not rmax > s._reach, nx, ny, s.N_BINS, len(s.lm_xy), tracker.n_landmarks,
-         max(1, cfg.iekf_iterations)]
-    c = Constants(*(float(v) for v in f), *(int(v) for v in i))
+         max(1, cfg.iekf_iterations), cfg.weight_model == "paper"]
+    c = Constants(*(float(v) for v in f), *(int(v) for v in i), float(cfg.kappa))
     e2 = np.array([cfg.edge_range ** 2, cfg.edge_bearing ** 2, 0.0])
     noise = np.array([sc.range_std_growth, sc.range_std, sc.bearing_std_growth, sc.bearing_std], dtype=float)
     occ = s.occlusion_arrays()
@@ -108,8 +95,7 @@ def constants(tracker, range_reach: float, heading_cap: float, shift_cap: float,
 
 def step(consts, means, covs, log_w, beta, alive, u, det_ids, det_z, temper: float, dt: float, misses,
          finish: bool):
-    """:meth:`MultiHypothesisTracker.step_batch`'s results for the default evidence model, or
-    None where a mode has competing same-id pairs (the caller's assignment decides those). A
+    """:meth:`MultiHypothesisTracker.step_batch`: (means, covs, log_w, beta, alive, aux). A
     large batch's modes are split into contiguous blocks run on the cores (each mode's step is
     its own; the weights are normalised over whole mixtures after), the same numbers."""
     c, e2, noise, lm_ids, map_ids, geo, occ = consts
@@ -129,9 +115,7 @@ def step(consts, means, covs, log_w, beta, alive, u, det_ids, det_z, temper: flo
                       map_ids, geo, occ, led.keys, led.pd, cm, cP, ll, n_pred, n_match, unexplained)
 
     parts = blocks_in_threads(block, F)
-    if any(p[0] for p in parts):
-        return None
-    keys, v = (np.concatenate([p[k] for p in parts]) for k in (1, 2)) if len(parts) > 1 else parts[0][1:]
+    keys, v = (np.concatenate([p[k] for p in parts]) for k in (0, 1)) if len(parts) > 1 else parts[0]
     lw, bt, al, max_ll, inconsistent, keys, v = _finish(
         np.ascontiguousarray(log_w, dtype=float), np.ascontiguousarray(beta, dtype=float), alive, ll, n_pred,
         n_match, det_ids, map_ids, float(temper), float(dt), bool(finish), c, keys, v)
@@ -145,14 +129,12 @@ def step(consts, means, covs, log_w, beta, alive, u, det_ids, det_z, temper: flo
 def _block(a, b, M, fm0, fP0, alive, u, det_ids, det_z, dt, c, e2, noise, lm_ids, map_ids, geo, occ, led_keys,
            led_pd, cm, cP, ll, n_pred, n_match, unexplained):
     """The flat modes a:b (of mixtures of M): their step written into rows a:b of cm, cP, ll,
-    n_pred, n_match and unexplained. Returns (conflict, the accounts' keys, their v), the
-    keys in pair order."""
+    n_pred, n_match and unexplained. Returns (the accounts' keys, their v), the keys in pair
+    order."""
     fm, fP, pf, pl, zhat, clear, H, Rm, mg, d2, logdetS, gated = _pairs(fm0[a:b], fP0[a:b], alive[a:b], u, det_ids,
                                                                         det_z, dt, a, M, c, e2, noise, lm_ids, geo,
                                                                         occ)
-    k_idx, d_idx, conflict = _assign(pf, gated)
-    if conflict:
-        return True, np.zeros(0, dtype=np.int64), np.zeros(0)
+    k_idx, d_idx = _assign(pf, gated, d2)
     n = b - a
     bm, bP, b_ll, b_un = fm.copy(), fP.copy(), np.empty(n), np.empty(n)
     b_pred, b_match = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
@@ -164,7 +146,7 @@ def _block(a, b, M, fm0, fP0, alive, u, det_ids, det_z, dt, c, e2, noise, lm_ids
     n_pred[a:b] = b_pred
     n_match[a:b] = b_match
     unexplained[a:b] = b_un
-    return False, keys, v_min
+    return keys, v_min
 
 
 @njit
@@ -174,7 +156,7 @@ def _finish(log_w, beta, alive, ll, n_pred, n_match, det_ids, map_ids, temper, d
     B, M = log_w.shape
     n_det = _detections(det_ids, map_ids)[0]
     beta_o, lw, max_ll, inconsistent = _weights(log_w, beta, alive, ll.reshape(B, M), n_pred.reshape(B, M),
-                                                n_match.reshape(B, M), n_det, temper, dt)
+                                                n_match.reshape(B, M), n_det, temper, dt, c.paper, c.kappa)
     alive_o = alive.copy()
     if finish:
         lw, alive_o = _normalise_and_prune(lw, alive, c.log_delta_w)
@@ -198,7 +180,7 @@ def _pairs(means, covs, alive, u, det_ids, det_z, dt, a, M, c, e2, noise, lm_ids
     mg = _pose_margins(fm, fP, pf, pl, zhat, Sx, clear, shift[pi], c, e2, occ)
     D = det_ids.shape[1]
     d2, logdetS, gated = np.empty((n, D)), np.empty(n), np.empty((n, D), dtype=np.bool_)
-    _gate((pf + a) // M, lm_ids[pl], zhat, Sx + Rm, mg[3], det_ids, det_z, c.log_clutter, 0.0, d2, logdetS, gated)
+    _gate((pf + a) // M, lm_ids[pl], zhat, Sx + Rm, mg[3], det_ids, det_z, c.log_clutter, d2, logdetS, gated)
     return fm, fP, pf, pl, zhat, clear, H, Rm, mg, d2, logdetS, gated
 
 
@@ -212,20 +194,37 @@ def _evidence(a, M, cm, cP, fm, fP, pf, pl, zhat, clear, H, Rm, mg, d2, logdetS,
     pd = mg[3]
     matched = np.zeros(n, dtype=np.bool_)
     matched[k_idx] = True
-    log_miss = np.empty(n)
-    for k in range(n):
-        log_miss[k] = math.log1p(-min(pd[k], 1 - 1e-12))
-    _condition_all(cm, cP, fm, pf, ~matched, pd, c.min_pd, mg[1], mg[0], e2, mg[2], H, mg[5], mg[4], log_miss)
-    keys, v_min, ll_pair = _charge(pf + a, pl, pd, d2, logdetS, k_idx, d_idx, matched, log_miss, c, led_keys,
-                                   led_pd)
+    if c.paper:
+        keys, v_min = np.zeros(0, dtype=np.int64), np.zeros(0)
+        ll_pair = _paper_pairs(pf + a, zhat, Rm, det_z, k_idx, d_idx, M)
+    else:
+        log_miss = np.empty(n)
+        for k in range(n):
+            log_miss[k] = math.log1p(-min(pd[k], 1 - 1e-12))
+        _condition_all(cm, cP, fm, pf, ~matched, pd, c.min_pd, mg[1], mg[0], e2, mg[2], H, mg[5], mg[4], log_miss)
+        keys, v_min, ll_pair = _charge(pf + a, pl, pd, d2, logdetS, k_idx, d_idx, matched, log_miss, c, led_keys,
+                                       led_pd)
     _per_mode(pf, zhat, clear, pd, ll_pair, k_idx, matched, c, ll, n_pred, n_match, unexplained)
     n_det, n_in_map = _detections(det_ids, map_ids)
     for f in range(ll.shape[0]):
-        ll[f] += float(n_det[(f + a) // M] - n_match[f]) * c.log_clutter
+        if not c.paper:  # the detections no landmark explains are clutter
+            ll[f] += float(n_det[(f + a) // M] - n_match[f]) * c.log_clutter
         unexplained[f] += float(max(n_in_map[(f + a) // M] - n_match[f], 0))
     if k_idx.shape[0]:
         _update(cm, cP, pf, pl, (pf + a) // M, Rm, det_z, k_idx, d_idx, geo[0], c.iterations)
     return keys, v_min
+
+
+@njit
+def _paper_pairs(pf, zhat, Rm, det_z, k_idx, d_idx, M):
+    """The paper's Eq. 5 per pair: -0.5 nu^T R^-1 nu for a matched pair (R diagonal), 0 otherwise."""
+    ll_pair = np.zeros(pf.shape[0])
+    for j in range(k_idx.shape[0]):
+        k = k_idx[j]
+        z = det_z[pf[k] // M, d_idx[j]]
+        nr, nb = z[0] - zhat[k, 0], wrap_scalar(z[1] - zhat[k, 1])
+        ll_pair[k] = -0.5 * (nr * nr / Rm[k, 0, 0] + nb * nb / Rm[k, 1, 1])
+    return ll_pair
 
 
 @njit
@@ -291,32 +290,114 @@ def _pose_margins(fm, fP, pf, pl, zhat, Sx, clear, shift_pair, c, e2, occ):
 
 
 @njit
-def _assign(pf, gated):
-    """The gated (pair, detection) candidates in row-major order, and whether any pair has two
-    or any (mode, detection) two pairs (the tracker's _assign then needs scipy's assignment)."""
+def _assign(pf, gated, d2):
+    """The matched (pair, detection) indices, mode by mode in pair order: a mode's gated
+    candidates where each pair and each detection has at most one, else its optimal one-to-one
+    assignment (the most matches, then the least summed d2)."""
     n, D = gated.shape
-    cnt = 0
-    for k in range(n):
-        for d in range(D):
-            if gated[k, d]:
-                cnt += 1
-    k_idx, d_idx = np.empty(cnt, dtype=np.int64), np.empty(cnt, dtype=np.int64)
+    k_idx, d_idx = np.empty(n * D, dtype=np.int64), np.empty(n * D, dtype=np.int64)
+    j, s = 0, 0
+    while s < n:
+        e = s + 1
+        while e < n and pf[e] == pf[s]:  # pairs come mode by mode
+            e += 1
+        if _competing(gated, s, e):
+            j = _optimal(gated, d2, s, e, k_idx, d_idx, j)
+        else:
+            for k in range(s, e):
+                for d in range(D):
+                    if gated[k, d]:
+                        k_idx[j], d_idx[j] = k, d
+                        j += 1
+        s = e
+    return k_idx[:j], d_idx[:j]
+
+
+@njit
+def _competing(gated, s, e):
+    """Whether a pair of s:e has two gated detections or a detection two gated pairs."""
+    D = gated.shape[1]
     per_d = np.zeros(D, dtype=np.int64)
-    j, conflict, mode = 0, False, -1
-    for k in range(n):
-        if pf[k] != mode:  # pairs come mode by mode
-            mode = pf[k]
-            per_d[:] = 0
+    for k in range(s, e):
         row = 0
         for d in range(D):
             if gated[k, d]:
-                k_idx[j], d_idx[j] = k, d
-                j += 1
                 row += 1
                 per_d[d] += 1
-                conflict |= per_d[d] > 1
-        conflict |= row > 1
-    return k_idx, d_idx, conflict
+                if row > 1 or per_d[d] > 1:
+                    return True
+    return False
+
+
+@njit
+def _optimal(gated, d2, s, e, k_idx, d_idx, j):
+    """The optimal assignment of pairs s:e to detections (written from k_idx[j]); returns the new j."""
+    D = gated.shape[1]
+    in_row, in_col = np.zeros(e - s, dtype=np.bool_), np.zeros(D, dtype=np.bool_)
+    for k in range(s, e):
+        for d in range(D):
+            if gated[k, d]:
+                in_row[k - s], in_col[d] = True, True
+    rows, cols = np.flatnonzero(in_row) + s, np.flatnonzero(in_col)
+    nr, nc = rows.shape[0], cols.shape[0]
+    cost = np.empty((nr, nc))
+    for r in range(nr):
+        for q in range(nc):
+            cost[r, q] = d2[rows[r], cols[q]] if gated[rows[r], cols[q]] else BIG_COST
+    col_of = np.full(nr, -1, dtype=np.int64)
+    if nr <= nc:
+        col_of = _hungarian(cost)
+    else:
+        row_of = _hungarian(cost.T.copy())
+        for q in range(nc):
+            if row_of[q] >= 0:
+                col_of[row_of[q]] = q
+    for r in range(nr):
+        q = col_of[r]
+        if q >= 0 and gated[rows[r], cols[q]]:
+            k_idx[j], d_idx[j] = rows[r], cols[q]
+            j += 1
+    return j
+
+
+@njit
+def _hungarian(cost):
+    """The minimum-cost assignment of every row of cost (n, m), n <= m, to a distinct column
+    (shortest augmenting paths with potentials, O(n^2 m)): the column of each row."""
+    n, m = cost.shape
+    u, v = np.zeros(n + 1), np.zeros(m + 1)
+    p, way = np.zeros(m + 1, dtype=np.int64), np.zeros(m + 1, dtype=np.int64)  # p[j]: row of column j, 1-based
+    for i in range(1, n + 1):
+        p[0], j0 = i, 0
+        minv, used = np.full(m + 1, np.inf), np.zeros(m + 1, dtype=np.bool_)
+        while True:
+            used[j0] = True
+            i0, delta, j1 = p[j0], np.inf, 0
+            for jj in range(1, m + 1):
+                if not used[jj]:
+                    cur = cost[i0 - 1, jj - 1] - u[i0] - v[jj]
+                    if cur < minv[jj]:
+                        minv[jj], way[jj] = cur, j0
+                    if minv[jj] < delta:
+                        delta, j1 = minv[jj], jj
+            for jj in range(m + 1):
+                if used[jj]:
+                    u[p[jj]] += delta
+                    v[jj] -= delta
+                else:
+                    minv[jj] -= delta
+            j0 = j1
+            if p[j0] == 0:
+                break
+        while j0:
+            j1 = way[j0]
+            p[j0] = p[j1]
+            j0 = j1
+    col = np.full(n, -1, dtype=np.int64)
+    for jj in range(1, m + 1):
+        if p[jj]:
+            col[p[jj] - 1] = jj - 1
+    return col
 
 
 @njit
@@ -400,9 +481,10 @@ def _update(cm, cP, pf, pl, pb, Rm, det_z, k_idx, d_idx, lm_xy, iterations):
 
 
 @njit
-def _weights(log_w, beta, alive, ll, n_pred, n_match, n_det, temper, dt):
-    """Alg. 3's divergence time, the tempered log-likelihood added to the weights (dead modes
-    -inf), the best mode's log-likelihood and whether no mode matched a scan of two or more."""
+def _weights(log_w, beta, alive, ll, n_pred, n_match, n_det, temper, dt, paper, kappa):
+    """Alg. 3's divergence time (with ``paper``, its factor gamma on the likelihood), the
+    tempered log-likelihood added to the weights (dead modes -inf), the best mode's
+    log-likelihood and whether no mode matched a scan of two or more."""
     B, M = log_w.shape
     beta_o, lw = np.empty((B, M)), np.empty((B, M))
     max_ll, inconsistent = np.empty(B), np.empty(B, dtype=np.bool_)
@@ -411,7 +493,11 @@ def _weights(log_w, beta, alive, ll, n_pred, n_match, n_det, temper, dt):
         for m in range(M):
             diverged = n_pred[b, m] != n_det[b] or n_pred[b, m] != n_match[b, m]
             beta_o[b, m] = beta[b, m] + dt if diverged else 0.0
-            x = temper * ll[b, m] if alive[b, m] else -np.inf
+            lm = ll[b, m]
+            if paper and diverged:
+                alpha = max(1 + n_det[b] - n_match[b, m], 1 + n_pred[b, m] - n_match[b, m])
+                lm -= alpha * beta_o[b, m] * kappa
+            x = temper * lm if alive[b, m] else -np.inf
             best = _nanmax(best, x) if m else x
             top = max(top, n_match[b, m] if alive[b, m] else 0)
             lw[b, m] = log_w[b, m] + x if alive[b, m] else -np.inf

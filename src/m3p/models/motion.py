@@ -13,7 +13,7 @@ import numpy as np
 
 from ..config import MotionConfig
 from ..geometry import wrap_angle, wrap_scalar
-from ..jit import available as jit_available, njit
+from ..jit import njit
 
 
 class UnicycleModel:
@@ -62,36 +62,11 @@ class UnicycleModel:
         G[..., 2, 1] = dt
         return G
 
-    def covariance_step(self, x, P, u, dt: float | None = None):
-        """F P F^T + G Q G^T of one EKF prediction from poses x (..., 3) with covariances P
-        (..., 3, 3), written out: F = I but for F[0, 2] and F[1, 2], G has three entries and Q
-        is diagonal, so each entry is a few multiply-adds (batched 3 x 3 products on 10^4
-        poses cost several times more). Symmetric by construction."""
+    def predict(self, x, P, u, dt: float | None = None):
+        """The EKF prediction (f(x, u), F P F^T + G Q G^T) of poses x (N, 3) with covariances
+        P (N, 3, 3) under controls u (N, 2), compiled: pose by pose, F = I but for F[0, 2] and
+        F[1, 2], G three entries and Q diagonal, so each entry is a few multiply-adds."""
         dt = self.dt if dt is None else dt
-        x, P, u = np.asarray(x, dtype=float), np.asarray(P, dtype=float), np.asarray(u, dtype=float)
-        c, s = np.cos(x[..., 2]), np.sin(x[..., 2])
-        f0, f1 = -u[..., 0] * dt * s, u[..., 0] * dt * c  # F[0, 2], F[1, 2]
-        std = self.noise_std(u)
-        q0, q1 = (std[..., 0] * dt) ** 2, (std[..., 1] * dt) ** 2
-        p02, p12, p22 = P[..., 0, 2], P[..., 1, 2], P[..., 2, 2]
-        out = np.empty(np.broadcast_shapes(P.shape, u.shape[:-1] + (3, 3)))
-        out[..., 0, 0] = P[..., 0, 0] + 2.0 * f0 * p02 + f0 * f0 * p22 + q0 * c * c
-        out[..., 1, 1] = P[..., 1, 1] + 2.0 * f1 * p12 + f1 * f1 * p22 + q0 * s * s
-        out[..., 0, 1] = P[..., 0, 1] + f0 * p12 + f1 * p02 + f0 * f1 * p22 + q0 * c * s
-        out[..., 0, 2] = p02 + f0 * p22
-        out[..., 1, 2] = p12 + f1 * p22
-        out[..., 2, 2] = p22 + q1
-        out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = out[..., 0, 1], out[..., 0, 2], out[..., 1, 2]
-        return out
-
-    def predict(self, x, P, u, dt: float | None = None, compiled: bool = False):
-        """(f(x, u), covariance_step(x, P, u)) for poses x (N, 3), P (N, 3, 3), u (N, 2).
-        ``compiled``: one loop over the poses doing the same operations (where numba is
-        installed; else numpy), the same numbers to the bit; on the planner's small batches the
-        numpy path's thirty-odd calls cost more than their arithmetic."""
-        dt = self.dt if dt is None else dt
-        if not (compiled and jit_available()):
-            return self.f(x, u, dt=dt), self.covariance_step(x, P, u, dt)
         c = self.cfg
         return _predict_kernel(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float),
                                np.ascontiguousarray(u, dtype=float), float(dt), float(c.speed_std),
@@ -119,6 +94,7 @@ class UnicycleModel:
         return self.f(x, u, w, dt=dt)
 
     def clip_controls(self, u):
+        """u (..., 2) clipped to the speed and turn-rate limits."""
         u = np.asarray(u, dtype=float).copy()
         u[..., 0] = np.clip(u[..., 0], -self.cfg.max_speed, self.cfg.max_speed)
         u[..., 1] = np.clip(u[..., 1], -self.cfg.max_turn_rate, self.cfg.max_turn_rate)
@@ -127,7 +103,7 @@ class UnicycleModel:
 
 @njit
 def _predict_kernel(x, P, u, dt, v_std, v_growth, w_std, w_growth):
-    """:meth:`UnicycleModel.predict` pose by pose, numpy's operations in numpy's order."""
+    """:meth:`UnicycleModel.predict` pose by pose."""
     n = x.shape[0]
     xo = np.empty((n, 3))
     Po = np.empty((n, 3, 3))

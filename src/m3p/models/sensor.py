@@ -14,9 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cache import cache_key, load_or_build
-from ..geometry import angle_diff, point_segment_distance, rays_cross, wrap_angle
+from ..geometry import angle_diff, point_segment_distance, wrap_angle
 from .. import libm
-from ..jit import available as jit_available
 from . import visibility_kernel
 
 
@@ -47,6 +46,9 @@ def pad_detections(scans, width: int | None = None):
 
 
 class LandmarkSensor:
+    """The range-bearing-id sensor of ``world`` (its SensorConfig), with the static visibility
+    precomputed and cached; ``noise_scale`` scales the noise of :meth:`sample` (the true robot's
+    faults)."""
     def __init__(self, world, noise_scale: float = 1.0):
         self.world = world
         self.cfg = world.sensor
@@ -59,7 +61,6 @@ class LandmarkSensor:
         self._cos_incidence = float(np.cos(self.cfg.max_incidence))
         self._tol = float(getattr(world, "occlusion_tolerance", 0.0))
         self._build_occluder_index()
-        self.use_kernel = jit_available()  # False: the numpy path (the same answers)
 
     def with_noise_scale(self, k: float):
         """The same sensor (sharing every precomputed array) with noise scaled by k."""
@@ -103,7 +104,6 @@ class LandmarkSensor:
         self._tmin, self._tmax = data["tmin"], data["tmax"]
         self._pvs = data["pvs"]
         self._pvs_shape = tuple(int(v) for v in data["pvs_shape"])
-        self._pvs_xy = None  # the numpy path's (cells, Kc) landmark coordinates, built on its first use
 
     N_BINS = 2048
     PVS_CELL = 0.1  # m, cell of the potentially-visible-set grid
@@ -212,19 +212,19 @@ class LandmarkSensor:
         return R
 
     # ------------------------------------------------------------ visibility
-    def visible(self, poses, range_margin: float = 0.0, bearing_margin: float = 0.0, chunk: int = 4096):
+    def visible(self, poses, range_margin: float = 0.0, bearing_margin: float = 0.0):
         """All (pose, landmark) pairs that are visible.
 
         poses (N, 3). Returns (pose_idx (P,), lm_idx (P,), z (P, 2)) with z the noise-free
         [range, bearing]. The margins widen the range and field of view (the tracker uses them
         for its soft detection edge); occlusion is exact.
         """
-        n, l, z, _ = self._visible(poses, range_margin, bearing_margin, None, chunk)
+        n, l, z, _ = self._visible(poses, range_margin, bearing_margin, None)
         return n, l, z
 
     def visible_pairs(self, poses):
         """(pose_idx, lm_idx) of every visible pair: :meth:`visible` without the observations."""
-        n, l, _, _ = self._visible(poses, 0.0, 0.0, None, 4096, bearings=False)
+        n, l, _, _ = self._visible(poses, 0.0, 0.0, None, bearings=False)
         return n, l
 
     def visible_soft(self, poses, range_margin: float, bearing_margin: float, shift):
@@ -233,75 +233,26 @@ class LandmarkSensor:
         tested from the pose moved sideways (across the line of sight) by +-shift[n] metres.
         Returns (pose_idx, lm_idx, z, clear) with clear = 0.5 (seen from the pose) + 0.25 per
         shifted point it is seen from; pairs seen from none are left out."""
-        return self._visible(poses, range_margin, bearing_margin, np.asarray(shift, dtype=float), 4096)
+        return self._visible(poses, range_margin, bearing_margin, np.asarray(shift, dtype=float))
 
-    def shadow_edge(self, poses, lm_idx, shift, iterations: int = 5):
-        """Where the edge of an occluder's shadow lies, for pairs that :meth:`visible_soft` saw
-        from the pose and one shifted point, or from one shifted point only (clear 0.75 or
-        0.25). Returns (side (P,), dist (P,)): the landmark is in sight from the pose moved
-        sideways by ``d`` (along the left normal of the line of sight, as :meth:`visible_soft`
-        shifts it) where ``side * d`` exceeds ``-dist`` if it is in sight from the pose itself,
-        or ``dist`` if not; ``dist`` in (0, shift) by bisection. side 0: no such edge."""
+    def _visible(self, poses, range_margin, bearing_margin, shift, bearings: bool = True):
+        """The compiled visibility (m3p.models.visibility_kernel), every pose's pairs in landmark order."""
         poses = np.atleast_2d(np.asarray(poses, dtype=float))
-        lm_idx = np.asarray(lm_idx, dtype=np.int64)
-        shift = np.asarray(shift, dtype=float)
-        d = self.lm_xy[lm_idx] - poses[:, :2]
-        nrm = np.stack([-d[:, 1], d[:, 0]], axis=-1) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
-
-        def seen(offset):
-            return ~self.occluded(poses[:, :2] + nrm * offset[:, None], lm_idx)
-
-        here = seen(np.zeros(len(lm_idx)))
-        side = seen(shift).astype(np.int64) - seen(-shift).astype(np.int64)
-        toward = np.where(here, -side, side)  # the direction in which sight changes
-        lo, hi = np.zeros(len(lm_idx)), shift.copy()
-        for _ in range(iterations):
-            mid = 0.5 * (lo + hi)
-            same = seen(toward * mid) == here
-            lo, hi = np.where(same, mid, lo), np.where(same, hi, mid)
-        return side, 0.5 * (lo + hi)
-
-    def _visible(self, poses, range_margin, bearing_margin, shift, chunk, bearings: bool = True):
-        poses = np.atleast_2d(np.asarray(poses, dtype=float))
-        out_n, out_l, out_z, out_c = [], [], [], []
         rmax = self.cfg.max_range + range_margin
         fov = self.cfg.half_fov + np.broadcast_to(np.asarray(bearing_margin, dtype=float), (len(poses),))
         if len(self.lm_xy) == 0:
             e = np.zeros(0, dtype=np.int64)
             return e, e.copy(), np.zeros((0, 2)), np.zeros(0)
-        if self.use_kernel:
-            use_pvs, cell = self._pvs_cells(poses, rmax, shift, per_pose=True)
-            return visibility_kernel.visible_pairs(
-                poses, rmax, fov, shift, use_pvs, cell, self._pvs_or_empty, self.lm_xy, self._facing, self._normal,
-                self._cos_incidence, self._tmin, self._tmax, self.N_BINS, self._segs, self._occ_idx, self._tol,
-                bearings=bearings)
-        for s in range(0, len(poses), chunk):
-            p = poses[s:s + chunk]
-            n, l, dx, dy, r2 = self._in_range(p, rmax, None if shift is None else shift[s:s + chunk])
-            b = wrap_angle(libm.arctan2(dy, dx) - p[n, 2])
-            keep = np.abs(b) <= fov[s + n]
-            if self._facing.any():
-                keep &= self._faces(l, dx, dy, r2)
-            n, l, b = n[keep], l[keep], b[keep]
-            r = np.sqrt(r2[keep])
-            clear = 0.5 * ~self._occluded(p[n, :2], l)
-            if shift is not None:
-                # unit normal to the line of sight, scaled by each pose's shift
-                nrm = np.stack([-dy[keep], dx[keep]], axis=-1) / np.maximum(r, 1e-9)[:, None]
-                off = nrm * shift[s + n, None]
-                clear = clear + 0.25 * ~self._occluded(p[n, :2] + off, l) + 0.25 * ~self._occluded(p[n, :2] - off, l)
-            ok = clear > 0
-            out_n.append(n[ok] + s)
-            out_l.append(l[ok])
-            out_z.append(np.stack([r[ok], b[ok]], axis=-1))
-            out_c.append(clear[ok])
-        return np.concatenate(out_n), np.concatenate(out_l), np.concatenate(out_z), np.concatenate(out_c)
+        use_pvs, cell = self._pvs_cells(poses, rmax, shift)
+        return visibility_kernel.visible_pairs(
+            poses, rmax, fov, shift, use_pvs, cell, self._pvs_or_empty, self.lm_xy, self._facing, self._normal,
+            self._cos_incidence, self._tmin, self._tmax, self.N_BINS, self._segs, self._occ_idx, self._tol,
+            bearings=bearings)
 
-    def _pvs_cells(self, poses, rmax, shift, per_pose: bool):
+    def _pvs_cells(self, poses, rmax, shift):
         """(use_pvs (N,), cell (N,)): which poses test only their cell's potentially visible
         set, and their cells: those inside the bounds whose test points (``shift`` (N,) or
-        None) stay within PVS_SHIFT. ``per_pose`` (the compiled path): each such pose; else all
-        or none (the numpy path gathers one batch's rows at once)."""
+        None) stay within PVS_SHIFT."""
         N = len(poses)
         use = np.zeros(N, dtype=bool)
         cell = np.zeros(N, dtype=np.int64)
@@ -314,42 +265,13 @@ class LandmarkSensor:
         inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
         if shift is not None:
             inside &= shift <= self.PVS_SHIFT
-        use = inside if per_pose else np.full(N, bool(inside.all()))
+        use = inside
         cell[use] = (ix[use] * ny + iy[use]).astype(np.int64)
         return use, cell
 
     @property
     def _pvs_or_empty(self):
         return self._pvs if self._pvs is not None else np.zeros((1, 1), dtype=np.int32)
-
-    def _faces(self, l, dx, dy, r2):
-        """(P,) whether each pair's marker faces the pose: no facing, or the pose within
-        max_incidence of its normal (dx, dy: marker minus pose)."""
-        cos_in = -(dx * self._normal[l, 0] + dy * self._normal[l, 1]) / np.sqrt(np.maximum(r2, 1e-18))
-        return ~self._facing[l] | (cos_in >= self._cos_incidence)
-
-    def _in_range(self, p, rmax, shift=None):
-        """(pose, landmark) pairs within rmax, ordered by pose then landmark, with the offsets
-        and squared range. A batch of poses inside the bounds (and shifts within PVS_SHIFT)
-        tests only their cells' potentially visible sets; any other tests every landmark."""
-        pvs = self._pvs
-        use, cell = self._pvs_cells(p, rmax, shift, per_pose=False)
-        if len(p) and use.all():
-            if self._pvs_xy is None:  # one row gather per pose (the compiled path reads pvs itself)
-                pad = np.concatenate([self.lm_xy, [[1e9, 1e9]]], axis=0)
-                self._pvs_xy = (np.ascontiguousarray(pad[pvs, 0]), np.ascontiguousarray(pad[pvs, 1]))
-            dx = self._pvs_xy[0][cell] - p[:, None, 0]  # (N, Kc)
-            dy = self._pvs_xy[1][cell] - p[:, None, 1]
-            r2 = dx * dx + dy * dy
-            flat = np.flatnonzero(r2 <= rmax * rmax)
-            n = flat // pvs.shape[1]
-            l = pvs[cell[n], flat - n * pvs.shape[1]].astype(np.int64)
-            return n, l, dx.ravel()[flat], dy.ravel()[flat], r2.ravel()[flat]
-        dx = self.lm_xy[None, :, 0] - p[:, None, 0]
-        dy = self.lm_xy[None, :, 1] - p[:, None, 1]
-        r2 = dx * dx + dy * dy
-        n, l = np.nonzero(r2 <= rmax * rmax)
-        return n, l, dx[n, l], dy[n, l], r2[n, l]
 
     def occlusion_arrays(self) -> tuple:
         """What the compiled occlusion test (:func:`m3p.models.visibility_kernel._occluded`)
@@ -359,33 +281,12 @@ class LandmarkSensor:
                 self.N_BINS, self._segs, self._occ_idx, 1e-9, self._tol)
 
     def occluded(self, p0, lm_idx):
-        """(P,) whether the ray p0[k] -> landmark lm_idx[k] crosses an occluding edge (compiled
-        where numba is available, the same answers)."""
-        if self.use_kernel and len(lm_idx):
-            return visibility_kernel.occluded(p0, lm_idx, self.lm_xy, self._tmin, self._tmax, self.N_BINS,
-                                              self._segs, self._occ_idx, self._tol)
-        return self._occluded(p0, lm_idx)
-
-    def _occluded(self, p0, lm_idx):
-        """(P,) whether the ray p0[k] -> landmark lm_idx[k] crosses an occluding edge."""
+        """(P,) whether the ray p0[k] -> landmark lm_idx[k] crosses an occluding edge: the
+        polar map decides, the exact segment test where it cannot."""
         if len(lm_idx) == 0:
             return np.zeros(0, dtype=bool)
-        if self._tmin is None:
-            return self._occluded_exact(p0, lm_idx)
-        d = p0 - self.lm_xy[lm_idx]
-        dist = np.hypot(d[:, 0], d[:, 1])
-        k = ((libm.arctan2(d[:, 1], d[:, 0]) + np.pi) * (self.N_BINS / (2 * np.pi))).astype(np.int64)
-        k = np.clip(k, 0, self.N_BINS - 1)
-        lo = self._tmin[lm_idx, k]
-        hi = self._tmax[lm_idx, k]
-        out = dist > hi
-        unsure = np.flatnonzero((dist >= lo - 1e-6) & (dist <= hi + 1e-6))
-        if len(unsure):
-            out[unsure] = self._occluded_exact(p0[unsure], lm_idx[unsure])
-        return out
-
-    def _occluded_exact(self, p0, lm_idx):
-        return rays_cross(p0, self.lm_xy[lm_idx], self._segs[self._occ_idx[lm_idx]], end_tol=self._tol)
+        return visibility_kernel.occluded(p0, lm_idx, self.lm_xy, self._tmin, self._tmax, self.N_BINS, self._segs,
+                                          self._occ_idx, self._tol)
 
     def observe(self, pose) -> Detections:
         """Noise-free scan from one pose (the most likely observation)."""

@@ -1,16 +1,11 @@
-"""The sensor's visibility test fused into one compiled loop over (pose, landmark) pairs.
+"""The sensor's visibility test, compiled: one loop over (pose, landmark) pairs.
 
-:meth:`LandmarkSensor._visible` runs about thirty numpy calls per batch of poses; on the
-planner's small batches (a few thousand mode-states per rollout step) their per-call overhead,
-not the arithmetic, is the cost. This kernel does the same tests in the same order with the
-same floating-point operations, one pose at a time: range (within the pose's potentially
-visible set), field of view, facing, then occlusion through the polar map with the exact
-segment test near wall ends, from the pose and, for the soft edge, from the pose moved sideways.
-
-Compiled by numba (:mod:`m3p.jit`); where numba cannot be imported the sensor keeps its
-numpy path; ``tests/test_kernels.py`` holds the two equal, pair for pair. The kernel releases
-the GIL, so a large batch is split into contiguous blocks of poses run on the machine's cores
-(:func:`m3p.jit.blocks_in_threads`) and joined in order: the same pairs, to the bit.
+One pose at a time: range (within the pose's potentially visible set), field of view, facing,
+then occlusion through the polar map with the exact segment test near wall ends, from the pose
+and, for the soft edge, from the pose moved sideways. The kernel releases the GIL, so a large
+batch is split into contiguous blocks of poses run on the machine's cores
+(:func:`m3p.jit.blocks_in_threads`) and joined in order. Its independent check is the brute
+force of ``tests/reference.py`` (every landmark, every occluder).
 """
 
 from __future__ import annotations
@@ -23,7 +18,7 @@ from ..geometry import TWO_PI, wrap_angle, wrap_scalar
 from .. import libm
 from ..jit import blocks_in_threads, njit
 
-UNSURE = np.float32(1e-6)  # the polar map's band (float32, as the numpy path computes it)
+UNSURE = np.float32(1e-6)  # the polar map's band (its distances are float32)
 
 
 @njit
@@ -49,7 +44,7 @@ def _ray_hits(p0x, p0y, lx, ly, segs, idx_row, end_eps, tol):
 
 @njit(inline="always")  # three calls per visible pair: inlined, 1,600 maze poses take 5.6 ms instead of 8.3
 def _occluded(px, py, l, lm_xy, tmin, tmax, n_bins, segs, occ_idx, end_eps, tol):
-    """LandmarkSensor._occluded for one ray: the polar map decides, except in its band."""
+    """LandmarkSensor.occluded for one ray: the polar map decides, except in its band."""
     lx, ly = lm_xy[l, 0], lm_xy[l, 1]
     if tmin.shape[0] == 0:
         return _ray_hits(px, py, lx, ly, segs, occ_idx[l], end_eps, tol)
@@ -177,8 +172,7 @@ def visible_pairs(poses, rmax: float, fov, shift, use_pvs, cell, pvs, lm_xy, fac
     n, l, r, dx, dy, c = (np.concatenate([q[k] for q in parts]) for k in range(6)) if len(parts) > 1 else parts[0]
     if not bearings:
         return n, l, None, c
-    # the bearings from the kept pairs' offsets, as the numpy path computes them (m3p.libm's
-    # arctan2: the C library's, the kernel's own)
+    # the bearings from the kept pairs' offsets (m3p.libm's arctan2: the C library's)
     b = wrap_angle(libm.arctan2(dy, dx) - poses[n, 2])
     return n, l, np.stack([r, b], axis=-1), c
 
@@ -193,8 +187,8 @@ def _occluded_each(points, lm_idx, lm_xy, tmin, tmax, n_bins, segs, occ_idx, end
 
 
 def occluded(points, lm_idx, lm_xy, tmin, tmax, n_bins: int, segs, occ_idx, tol: float, end_eps: float = 1e-9):
-    """(K,) whether the ray points[k] -> landmark lm_idx[k] is blocked: the compiled
-    :meth:`~m3p.models.sensor.LandmarkSensor._occluded`."""
+    """(K,) whether the ray points[k] -> landmark lm_idx[k] is blocked
+    (:meth:`~m3p.models.sensor.LandmarkSensor.occluded`)."""
     f32 = np.zeros((0, 1), dtype=np.float32)
     return _occluded_each(np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(lm_idx, dtype=np.int64),
                           lm_xy, f32 if tmin is None else tmin, f32 if tmax is None else tmax, int(n_bins), segs,

@@ -49,6 +49,7 @@ class PlanningContext:
 
     @property
     def graph(self):
+        """The uniqueness graph of the world, built (or loaded from the cache) on first use."""
         if self._graph is None:
             self._graph = build_graph(self.world, self.sensor, self.config.graph, margin=self.cfg.clearance_margin,
                                       use_cache=self.use_cache)
@@ -77,6 +78,7 @@ class Candidate:
 
     @property
     def path_length(self) -> float:
+        """The length of the candidate's path, m."""
         return path_length(self.path)
 
     def to_dict(self) -> dict:
@@ -105,6 +107,7 @@ class Decision:
 
     @property
     def best(self) -> Candidate | None:
+        """The chosen candidate, or None (a fallback)."""
         return self.candidates[self.chosen] if 0 <= self.chosen < len(self.candidates) else None
 
 
@@ -113,9 +116,11 @@ class Planner(Protocol):
 
     name: str
 
-    def plan(self, belief, *, rng: np.random.Generator) -> Decision: ...
+    def plan(self, belief, *, rng: np.random.Generator, temper: float | None = None) -> Decision:
+        """The Decision for ``belief`` (``temper``: the exponent on the rollouts' scans)."""
 
-    def needs_replan(self, policy, belief, ids_at_plan, check_collision: bool = True, planned_ids=None) -> str: ...
+    def needs_replan(self, policy, belief, ids_at_plan, check_collision: bool = True, planned_ids=None) -> str:
+        """The reason to plan again (Alg. 1's break conditions), or ''."""
 
 
 def replan_reason(ctx: PlanningContext, policy, belief, ids_at_plan, on_mode_change: bool = True,

@@ -47,10 +47,12 @@ class _Baseline(SafePlanner):
 
 
 class RandomWaypointPlanner(_Baseline):
+    """What a Nav2 AMCL user does after re-spreading particles: drive the most likely estimate to a
+    random collision-free waypoint, turn in place there, repeat."""
     name = "random"
     replan_on_mode_change = False  # an AMCL user does not look at the hypotheses
 
-    def _plan(self, belief, rng):
+    def _plan(self, belief, rng, temper):
         i = belief.best()
         search = self.ctx.paths.from_start(belief.means[i])
         dist = search[0]
@@ -70,12 +72,14 @@ class RandomWaypointPlanner(_Baseline):
 
 
 class SpinBackupPlanner(_Baseline):
+    """Nav2's old auto-localization: spin in place, back up 0.15 m where the most likely estimate
+    has room behind it, repeat."""
     name = "spin"
     replan_on_mode_change = False
     backup_distance = 0.15  # m
     backup_speed = 0.1  # m/s
 
-    def _plan(self, belief, rng):
+    def _plan(self, belief, rng, temper):
         parts = [self._full_turn(rng)]
         # back up if the most likely estimate has room behind it (as Nav2 checks its costmap)
         i = belief.best()
@@ -92,6 +96,8 @@ class SpinBackupPlanner(_Baseline):
 
 
 class GreedyUniquePlanner(_Baseline):
+    """After Jensfelt and Kristensen (2001): follow the most likely mode to the nearest graph node
+    that sees an id no other landmark carries; no evaluation across modes."""
     name = "greedy"
 
     def __init__(self, ctx):
@@ -100,7 +106,7 @@ class GreedyUniquePlanner(_Baseline):
         self.unique_nodes = unique_observation_nodes(self.graph, ctx.world.unique_ids)
         self.visited = set()
 
-    def _plan(self, belief, rng):
+    def _plan(self, belief, rng, temper):
         if len(self.unique_nodes) == 0:
             raise PlanningError("the map has no node with a unique observation")
         i = belief.best()
@@ -132,7 +138,7 @@ class EntropyPlanner(_Baseline):
     n_directions = N_DIRECTIONS
     travel_cost = 0.05  # nats per second of expected travel
 
-    def _plan(self, belief, rng):
+    def _plan(self, belief, rng, temper):
         if len(belief) < 2:
             raise PlanningError("one mode: nothing to disambiguate")
         i = belief.best()
@@ -147,7 +153,7 @@ class EntropyPlanner(_Baseline):
         ctx = self.ctx
         ev = evaluate_candidates(belief, np.full(len(cands), i), ps, ctx.controller, ctx.tracker, ctx.sensor,
                                  ctx.world, horizon_steps=ctx.horizon_steps, c_fail=ctx.cfg.c_fail,
-                                 time_weight=0.0, wall_cap=ctx.cfg.rollout_wall_cap)
+                                 time_weight=0.0, wall_cap=ctx.cfg.rollout_wall_cap, temper=temper)
         gain = weight_entropy(belief.weights) - ev.final_entropy @ belief.weights
         score = gain - self.travel_cost * ev.expected_time - self.ctx.cfg.c_fail * ev.collision_prob
         best = int(np.argmax(score))

@@ -1,15 +1,11 @@
 """The path controller (:class:`m3p.planning.policy.Controller`) as one compiled loop over rows.
 
-The numpy controller runs some forty array calls per step whatever the batch: on the executed
-policy (one row, every cycle, and about ten times more in the replan check's preview) and on the
-rollouts' few hundred rows their per-call overhead is the whole cost. This kernel does the same
-steps row by row with the same floating-point operations in the same order (projection on the
-path's segments in a window around the progress, the look-ahead points at one and three
-look-aheads, pure pursuit with turning in place, the final turn to the target's heading), so
-that on a machine where numpy's and numba's sin, cos, atan2 and hypot are libm's it gives the
-numpy controller's controls to the bit; ``tests/test_kernels.py`` holds the two equal.
-
-``rows`` maps each estimate to its path row, so the rollouts need not gather the paths.
+Row by row: projection on the path's segments in a window around the progress, the look-ahead
+points at one and three look-aheads, pure pursuit with turning in place (no faster than the
+turn-rate limit allows on the arc to either point, so corners are slowed for before they are
+reached), the final turn to the target's heading. ``rows`` maps each estimate to its path row,
+so the rollouts need not gather the paths. Its independent check is the numpy controller of
+``tests/reference.py``.
 """
 
 from __future__ import annotations

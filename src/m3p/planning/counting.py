@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from ..jit import available as jit_available, njit
+from ..jit import njit
 from .infogain import Evaluation, objective_score, same_history, weight_entropy
 
 
@@ -38,17 +38,15 @@ def scans_to_prune(tracker_cfg, temper: float | None = None) -> int:
 
 def estimate_candidates(belief, cand_modes, paths, controller, tracker, sensor, world, *, horizon_steps: int,
                         c_fail: float, time_weight: float, objective: str = "gain",
-                        rate_offset: float = 1.0, use_kernel: bool | None = None, share: bool = True) -> Evaluation:
-    """The Evaluation of :func:`m3p.planning.infogain.evaluate_candidates`, estimated by counting.
-    ``use_kernel``: each step's bookkeeping compiled (default where numba is installed) or in
-    numpy; the two give the same Evaluation. Candidates whose controls have been the same so
-    far have every mode at the same pose: their views are computed once (``share=False``: for
-    each candidate, the reference the tests hold this to)."""
-    use_kernel = jit_available() if use_kernel is None else use_kernel
-    needed, tally = (_needed_kernel, _tally_kernel) if use_kernel else (_needed, _tally)
+                        rate_offset: float = 1.0, share: bool = True, temper: float | None = None) -> Evaluation:
+    """The Evaluation of :func:`m3p.planning.infogain.evaluate_candidates`, estimated by counting,
+    each step's bookkeeping compiled. Candidates whose controls have been the same so far have
+    every mode at the same pose: their views are computed once (``share=False``: for each
+    candidate, the reference the tests hold this to)."""
+    needed, tally = _needed_kernel, _tally_kernel
     M, C = len(belief), len(cand_modes)
     motion, dt = tracker.motion, tracker.motion.dt
-    K = scans_to_prune(tracker.cfg, tracker.current_temper)
+    K = scans_to_prune(tracker.cfg, temper)
     own = np.asarray(cand_modes)
     keys = _id_keys(sensor)
     x_own = belief.means[own].copy()
@@ -120,28 +118,6 @@ def _shared_signatures(sensor, poses, need, inv, keys):
     sig = np.zeros(G * M, dtype=np.uint64)
     sig[want] = _signatures(sensor, poses.reshape(-1, 3)[want], keys)
     return np.where(need, sig.reshape(G, M)[inv], np.uint64(0))
-
-
-def _needed(a, open_, removed_at):
-    """(A, M) the views a step needs: an open truth's, or a mode that some open truth keeps."""
-    kept = (open_[:, :, None] & (removed_at[a] == 0)).any(axis=1)
-    return open_ | kept
-
-
-def _tally(a, sig, open_, hit, done, own, K, t, mismatch, removed_at, ended_at):
-    """One step's bookkeeping, in place: under each open truth j, count the scans on which mode
-    k's view differed from j's, remove k at the K-th, and end j's rollout where the truth
-    collided, the candidate's own mode is gone, one mode is left or the policy is done."""
-    M = sig.shape[1]
-    differs = (sig[:, :, None] != sig[:, None, :]) & open_[:, :, None]
-    mm = mismatch[a] + differs
-    mismatch[a] = mm
-    newly = (mm >= K) & (removed_at[a] == 0)
-    removed_at[a] = np.where(newly, t, removed_at[a])
-    left = M - (removed_at[a] > 0).sum(axis=2)  # (A, M) modes left under each truth
-    own_gone = removed_at[a][np.arange(len(a)), :, own[a]] > 0  # (A, M)
-    end = open_ & (hit | own_gone | (left <= 1) | done[:, None])
-    ended_at[a] = np.where(end, t, ended_at[a])
 
 
 @njit

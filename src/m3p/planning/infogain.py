@@ -45,14 +45,15 @@ def weight_entropy(w):
 def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, world, *,
                         horizon_steps: int, c_fail: float, time_weight: float,
                         objective: str = "gain", rate_offset: float = 1.0,
-                        wall_cap: float | None = None, share: bool = True) -> Evaluation:
+                        wall_cap: float | None = None, share: bool = True, temper: float | None = None) -> Evaluation:
     """cand_modes (C,) mode index of each candidate; paths a PathSet with C rows. The rollouts
     stop at ``horizon_steps`` (so runs repeat); ``wall_cap`` (s) is a safety cap only: past it
     the rollouts end where they are and are scored as they stand (reported in ``truncated``).
+    ``temper``: the exponent on the rollouts' scans, the agent's (default the tracker's configuration).
 
     ``objective`` "gain" is the paper's: expected modes removed minus c_fail / T, minus
-    ``time_weight`` per expected second. "rate" divides the same expected gain by the expected
-    duration plus ``rate_offset`` s (modes removed per second), then subtracts the time term.
+    ``time_weight`` per expected second; "entropy_rate" (:func:`objective_score`) the expected
+    decrease of the weights' entropy per second.
 
     Rollouts that have had the same truth and the same controls so far have the same belief
     (it starts from one belief and everything after is noise-free): they share one mixture,
@@ -67,7 +68,7 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     B = C * M
     cand_of = np.repeat(np.arange(C), M)  # rollout b = (candidate c, truth j)
     own = np.asarray(cand_modes)[cand_of]
-    st = _Shared(belief, tracker, M, share)
+    st = _Shared(belief, tracker, M, share, temper)
     slot = np.tile(np.arange(M), C)  # the shared mixture each rollout is in: one per truth at first
     alive = np.ones((B, M), dtype=bool)
     log_w = np.broadcast_to(belief.log_weights, (B, M)).copy()
@@ -100,8 +101,8 @@ class _Shared:
     so far: means (S, M, 3), covs, log_w, beta, alive, the truth's pose (S, 3) and the accounts
     of negative information (over flat modes s * M + m)."""
 
-    def __init__(self, belief, tracker, M, share=True):
-        self.M, self.share = M, share
+    def __init__(self, belief, tracker, M, share=True, temper=None):
+        self.M, self.share, self.temper = M, share, temper
         self.means, self.covs = belief.means[None].repeat(M, 0), belief.covs[None].repeat(M, 0)
         self.log_w = np.broadcast_to(belief.log_weights, (M, M)).copy()
         self.beta = np.broadcast_to(belief.beta, (M, M)).copy()
@@ -124,7 +125,7 @@ class _Shared:
         ids, z = sensor.observe_batch(truth)
         sub = None if self.misses is None else self.misses.take(src, self.M, self.L)
         m, P, lw, bt, al, aux = tracker.step_batch(self.means[src], self.covs[src], self.log_w[src], self.beta[src],
-                                                   self.alive[src], ug, ids, z, misses=sub)
+                                                   self.alive[src], ug, ids, z, misses=sub, temper=self.temper)
         self.means, self.covs, self.log_w, self.beta, self.alive, self.truth = m, P, lw, bt, al, truth
         if self.misses is not None:
             self.misses = aux["misses"]
@@ -168,14 +169,11 @@ def objective_score(objective: str, w, removed, penalty, final_entropy, expected
     of weight w (M,): modes ``removed`` (C, M), the collision ``penalty`` c_fail / T (C, M),
     the weights' ``final_entropy`` (C, M) and the ``expected_time`` (C,).
 
-    "gain" (the paper's): expected modes removed minus the expected penalty. "rate": that per
-    second of expected duration plus ``rate_offset``. "entropy_rate": the expected decrease of
+    "gain" (the paper's): expected modes removed minus the expected penalty. "entropy_rate": the expected decrease of
     the weights' entropy (nats: what a scan tells, even where no mode is removed yet) per
     second of expected duration plus ``rate_offset``, minus the expected penalty."""
     if objective == "gain":
         return (removed - penalty) @ w
-    if objective == "rate":
-        return ((removed - penalty) @ w) / (expected_time + rate_offset)
     if objective == "entropy_rate":
         info = weight_entropy(w) - final_entropy @ w
         return info / (expected_time + rate_offset) - penalty @ w

@@ -9,6 +9,7 @@ safe for every hypothesis, and is reported in the decision; the planner never ra
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 
 import numpy as np
@@ -26,6 +27,8 @@ from .policy import PathSet, SpinPolicy
 from .safety import unplanned_collisions
 from .targets import select_targets
 
+log = logging.getLogger(__name__)
+
 PATH_PLANNERS = ("grid", "rrtstar")
 
 
@@ -41,19 +44,23 @@ class SafePlanner:
     def __init__(self, ctx: PlanningContext):
         self.ctx = ctx
 
-    def plan(self, belief, *, rng: np.random.Generator) -> Decision:
+    def plan(self, belief, *, rng: np.random.Generator, temper: float | None = None) -> Decision:
+        """The Decision for ``belief``; ``temper``: the exponent on the rollouts' scans (the
+        agent's, m3p.belief.calibration; default the configuration's)."""
         t0 = time.perf_counter()
         try:
-            d = self._plan(belief, rng)
+            d = self._plan(belief, rng, temper)
         except PlanningError as e:  # never exit: the safe action, reported
             d = Decision(policy=self._spin(rng, self.fallback_seconds), fallback=str(e))
         except Exception as e:  # a planner bug must not stop the robot either: safe action, logged
+            log.exception("%s planner error: turning in place", self.name)
             d = Decision(policy=self._spin(rng, self.fallback_seconds), fallback=f"planner error: {type(e).__name__}: {e}")
         d.wall_s = time.perf_counter() - t0
         d.n_modes = len(belief)
         return d
 
     def needs_replan(self, policy, belief, ids_at_plan, check_collision: bool = True, planned_ids=None) -> str:
+        """Alg. 1's break conditions (:func:`m3p.planning.base.replan_reason`): the reason to plan again, or ''."""
         return replan_reason(self.ctx, policy, belief, ids_at_plan, self.replan_on_mode_change, check_collision,
                              planned_ids)
 
@@ -62,11 +69,15 @@ class SafePlanner:
         sign = 1.0 if rng.random() < 0.5 else -1.0
         return SpinPolicy(sign * rate, int(round(seconds / self.ctx.motion.dt)))
 
-    def _plan(self, belief, rng) -> Decision:
+    def _plan(self, belief, rng, temper) -> Decision:
         raise NotImplementedError
 
 
 class M3PPlanner(SafePlanner):
+    """The paper's Multi-Modal Motion Planner: targets from the uniqueness graph for each mode,
+    candidate paths to them (and the local motions where enabled), every candidate scored by
+    rollouts of the belief under each hypothesised truth; the best is executed until Alg. 1's
+    break conditions."""
     name = "m3p"
 
     def __init__(self, ctx: PlanningContext, path_planner: str = "grid"):
@@ -82,7 +93,7 @@ class M3PPlanner(SafePlanner):
         ctx.graph  # built (or read from the cache) now, not at the first replan
 
     # ------------------------------------------------------------------ Alg. 1
-    def _plan(self, belief, rng):
+    def _plan(self, belief, rng, temper):
         ctx, cfg = self.ctx, self.ctx.cfg
         if len(belief) < 2:
             raise PlanningError("one mode: nothing to disambiguate")
@@ -106,7 +117,7 @@ class M3PPlanner(SafePlanner):
             raise PlanningError("no candidate: no target reachable")
         paths = PathSet.from_paths([c.path for c in cands], [c.target[2] for c in cands])
         kw = dict(horizon_steps=ctx.horizon_steps, c_fail=cfg.c_fail, time_weight=cfg.time_weight,
-                  objective=cfg.objective, rate_offset=cfg.rate_offset)
+                  objective=cfg.objective, rate_offset=cfg.rate_offset, temper=temper)
         modes = np.array([c.mode for c in cands])
         args = (belief, modes, paths, ctx.controller, ctx.tracker, ctx.sensor, ctx.world)
         estimated = len(cands) * len(belief) ** 2 > cfg.exact_rollout_limit

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..config import PlannerConfig
 from ..errors import PlanningError
-from ..jit import available as jit_available, njit
+from ..jit import njit
 from .grid_search import goal_search
 
 _ompl = None
@@ -161,28 +161,11 @@ def rrt_star(grid: FreeGrid, bounds, start, goal, *, seed: int, iterations: int,
 def _shortcut(grid, pts):
     """Deterministic greedy shortcutting: from each kept vertex jump to the farthest visible
     one (compiled: later vertices tested from the last down, each segment until its first
-    blocked sample; numpy: every later vertex tested in one batch of sample points)."""
+    blocked sample)."""
     pts = np.asarray(pts, dtype=float)
-    if jit_available():
-        keep = _shortcut_kernel(grid.mask, float(grid.origin[0]), float(grid.origin[1]), float(grid.res),
-                                np.ascontiguousarray(pts[:, :2]))
-        return pts[keep]
-    return _shortcut_numpy(grid, pts)
-
-
-def _shortcut_numpy(grid, pts):
-    out = [pts[0]]
-    i = 0
-    while i < len(pts) - 1:
-        j = i + 1
-        if len(pts) - 1 > i + 1:
-            far = np.arange(i + 2, len(pts))
-            free = _segments_free(grid, pts[i], pts[far])
-            if free.any():
-                j = int(far[np.flatnonzero(free)[-1]])
-        out.append(pts[j])
-        i = j
-    return np.array(out)
+    keep = _shortcut_kernel(grid.mask, float(grid.origin[0]), float(grid.origin[1]), float(grid.res),
+                            np.ascontiguousarray(pts[:, :2]))
+    return pts[keep]
 
 
 @njit
@@ -218,18 +201,6 @@ def _segment_free(mask, ox, oy, res, ax, ay, bx, by):
         if ix < 0 or iy < 0 or ix >= nx or iy >= ny or not mask[ix, iy]:
             return False
     return True
-
-
-def _segments_free(grid, a, bs) -> np.ndarray:
-    """(K,) FreeGrid.segment_free(a, bs[k]) for every k, from one lookup of all their samples."""
-    n = np.maximum(2, np.ceil(np.hypot(bs[:, 0] - a[0], bs[:, 1] - a[1]) / (0.5 * grid.res)).astype(np.int64) + 1)
-    seg = np.repeat(np.arange(len(bs)), n)
-    start = np.repeat(np.cumsum(n) - n, n)
-    k = np.arange(len(seg)) - start
-    t = k * (1.0 / (n[seg] - 1))  # as np.linspace(0, 1, n) computes them, its end exactly 1
-    t = np.where(k == n[seg] - 1, 1.0, t)[:, None]
-    ok = grid.free_many(a[None, :2] * (1 - t) + bs[seg, :2] * t)
-    return np.bincount(seg, weights=~ok, minlength=len(bs)) == 0
 
 
 def path_length(pts) -> float:
@@ -313,12 +284,10 @@ class GridPlanner:
     def from_start(self, start, goals=None):
         """Dijkstra from start: (distances to every cell, predecessors, start used, prefix).
 
-        With ``goals`` (K, >=2) the search stops early and the cells it did not settle read inf.
-        Compiled (:mod:`m3p.planning.grid_search`): once every goal is settled; its distances
-        are the unbounded search's, its paths as short (ties may keep another). Without numba:
-        at twice the farthest goal's straight-line distance plus a metre, again at four times
-        that where some free goal lies beyond, then unbounded; the cells it reaches get the
-        unbounded search's distances and predecessors (checked: tests/test_kernels.py)."""
+        With ``goals`` (K, >=2) the compiled search (:mod:`m3p.planning.grid_search`) stops once
+        every goal is settled and the cells it did not settle read inf; its distances are the
+        unbounded search's, its paths as short (ties may keep another). Without goals, scipy's
+        Dijkstra over the whole grid."""
         from scipy.sparse.csgraph import dijkstra
 
         s = np.asarray(start, dtype=float)[:2]
@@ -329,20 +298,14 @@ class GridPlanner:
                 raise PlanningError("start is not in free space")
             prefix, s = [s], s2
         src = self.cell(s)
-        limits = [np.inf]
         if goals is not None and len(goals):
             g = np.asarray(goals, dtype=float)[:, :2]
             g = g[self.grid.free_many(g)]
-            if jit_available():
-                dist, pred = goal_search(self.grid.mask, float(self.grid.res), src, self.cells(g), self.zone,
-                                         self.zone_cost)
-                return dist, pred, s, prefix
-            first = 2.0 * float(np.hypot(g[:, 0] - s[0], g[:, 1] - s[1]).max(initial=0.0)) + 1.0
-            limits = [first, 4.0 * first, np.inf]
-        for limit in limits:
-            dist, pred = dijkstra(self.graph, indices=src, return_predecessors=True, limit=limit)
-            if limit == np.inf or np.isfinite(dist[self.cells(g)]).all():
-                return dist, pred, s, prefix
+            dist, pred = goal_search(self.grid.mask, float(self.grid.res), src, self.cells(g), self.zone,
+                                     self.zone_cost)
+            return dist, pred, s, prefix
+        dist, pred = dijkstra(self.graph, indices=src, return_predecessors=True)
+        return dist, pred, s, prefix
 
     def path(self, search, goal):
         dist, pred, s, prefix = search
@@ -360,7 +323,7 @@ class GridPlanner:
         xy = np.column_stack([gr.origin[0] + (cells // gr.ny + 0.5) * gr.res,
                               gr.origin[1] + (cells % gr.ny + 0.5) * gr.res])
         pts = np.vstack([s, xy[1:-1], g]) if len(xy) > 2 else np.vstack([s, g])
-        if self.berth is None or not jit_available():
+        if self.berth is None:
             return np.array(prefix + list(_shortcut(gr, pts)))
         return np.array(prefix + list(self._shortcut_runs(pts)))
 

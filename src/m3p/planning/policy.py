@@ -13,9 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import angle_diff
-from .. import libm
-from ..jit import available as jit_available
 from .controller_kernel import control_rows
 
 
@@ -58,13 +55,11 @@ def drive_alongside(controller, motion, x_own, x, paths, progress, a):
 
 
 class Controller:
-    """u = control(est, paths, progress): pure pursuit + turn in place + final alignment.
-    ``compiled``: run the compiled kernel (:mod:`m3p.planning.controller_kernel`, the same
-    operations) where numba is installed, else numpy."""
+    """u = control(est, paths, progress): pure pursuit + turn in place + final alignment
+    (compiled: :mod:`m3p.planning.controller_kernel`)."""
 
     def __init__(self, motion_cfg, lookahead: float, heading_gain: float, goal_tol: float = 0.04,
-                 heading_tol: float = 0.05, turn_in_place: float = 0.6, compiled: bool = True):
-        self.compiled = bool(compiled) and jit_available()
+                 heading_tol: float = 0.05, turn_in_place: float = 0.6):
         self.vmax = motion_cfg.max_speed
         self.wmax = motion_cfg.max_turn_rate
         self.lookahead = lookahead
@@ -76,70 +71,11 @@ class Controller:
     def control(self, est, paths: PathSet, progress, rows=None):
         """est (B, 3); paths with B rows, or ``rows`` (B,) the path row of each estimate;
         progress (B,) arc length reached. Returns (u (B, 2), progress (B,), done (B,))."""
-        if self.compiled:
-            rows = np.arange(len(est)) if rows is None else np.asarray(rows, dtype=np.int64)
-            return control_rows(np.ascontiguousarray(est, dtype=float), rows, paths.pts, paths.s, paths.total,
-                                paths.final_heading, np.asarray(progress, dtype=float), float(self.vmax),
-                                float(self.wmax), float(self.lookahead), float(self.k), float(self.goal_tol),
-                                float(self.heading_tol), float(self.turn_in_place))
-        return self._control_numpy(est, paths if rows is None else paths.take(rows), progress)
-
-    def _control_numpy(self, est, paths: PathSet, progress):
-        B = len(est)
-        a = paths.pts[:, :-1]
-        d = paths.pts[:, 1:] - a
-        dd = np.maximum((d * d).sum(-1), 1e-12)
-        t = np.clip(((est[:, None, :2] - a) * d).sum(-1) / dd, 0.0, 1.0)
-        proj = a + t[..., None] * d
-        dist = np.hypot(*(est[:, None, :2] - proj).transpose(2, 0, 1))
-        s_proj = paths.s[:, :-1] + t * np.sqrt(dd)
-        window = (s_proj >= progress[:, None] - 0.2) & (paths.s[:, :-1] <= progress[:, None] + 0.5)
-        dist = np.where(window, dist, np.inf)
-        k = np.argmin(dist, axis=1)
-        s_new = s_proj[np.arange(B), k]
-        s_new = np.where(np.isfinite(dist[np.arange(B), k]), s_new, progress)
-        progress = np.maximum(progress, s_new)
-        e, d_la = self._aim(est, paths, progress, self.lookahead)
-        end = paths.pts[:, -1]
-        to_end = np.hypot(end[:, 0] - est[:, 0], end[:, 1] - est[:, 1])
-        arrived = (progress >= paths.total - 0.05) & (to_end < self.goal_tol)
-        remaining = np.maximum(paths.total - progress, to_end)
-        v = self.vmax * np.clip(np.cos(e), 0.0, 1.0) * np.clip(remaining / 0.25 + 0.2, 0.0, 1.0)
-        # pure pursuit: the arc through the look-ahead point has curvature 2 sin(e) / d; drive
-        # no faster than the turn-rate limit allows on it, and on the arc to a point three
-        # look-aheads on, so corners are slowed for before they are reached (at full speed the
-        # unicycle turns on a 0.83 m radius and cut the maze's door corners: seed 11 collided)
-        kappa = 2.0 * np.sin(e) / d_la
-        e_far, d_far = self._aim(est, paths, progress, 3.0 * self.lookahead)
-        kappa_far = 2.0 * np.sin(e_far) / d_far
-        v = np.minimum(v, self.wmax / np.maximum(np.maximum(np.abs(kappa), np.abs(kappa_far)), 1e-9))
-        v = np.where(np.abs(e) > self.turn_in_place, 0.0, v)
-        # turn at the arc's rate, or by the heading gain where that is more (slow at a path's end)
-        w = np.clip(np.sign(e) * np.maximum(np.abs(v * kappa), self.k * np.abs(e)), -self.wmax, self.wmax)
-        # final alignment to the target's heading
-        eh = angle_diff(paths.final_heading, est[:, 2])
-        v = np.where(arrived, 0.0, v)
-        w = np.where(arrived, np.clip(self.k * eh, -self.wmax, self.wmax), w)
-        done = arrived & (np.abs(eh) < self.heading_tol)
-        w = np.where(done, 0.0, w)
-        return np.column_stack([v, w]), progress, done
-
-    @staticmethod
-    def _aim(est, paths, progress, ahead):
-        """The heading error (B,) to the path point ``ahead`` metres of arc past ``progress``,
-        and its distance (B,)."""
-        B = len(est)
-        r = np.arange(B)
-        s_la = np.minimum(progress + ahead, paths.total)
-        j = np.clip((paths.s <= s_la[:, None]).sum(axis=1) - 1, 0, paths.pts.shape[1] - 2)
-        seg = np.maximum(paths.s[r, j + 1] - paths.s[r, j], 1e-12)
-        f = np.clip((s_la - paths.s[r, j]) / seg, 0.0, 1.0)
-        la = paths.pts[r, j] + f[:, None] * (paths.pts[r, j + 1] - paths.pts[r, j])
-        to_la = la - est[:, :2]
-        d = np.hypot(to_la[:, 0], to_la[:, 1])
-        e = angle_diff(libm.arctan2(to_la[:, 1], to_la[:, 0]), est[:, 2])
-        e = np.where(d < 1e-6, 0.0, e)
-        return e, np.maximum(d, 1e-6)
+        rows = np.arange(len(est)) if rows is None else np.asarray(rows, dtype=np.int64)
+        return control_rows(np.ascontiguousarray(est, dtype=float), rows, paths.pts, paths.s, paths.total,
+                            paths.final_heading, np.asarray(progress, dtype=float), float(self.vmax),
+                            float(self.wmax), float(self.lookahead), float(self.k), float(self.goal_tol),
+                            float(self.heading_tol), float(self.turn_in_place))
 
 
 class PathPolicy:

@@ -73,10 +73,9 @@ def _shortlist(graph, cand, C, i, mu, shortlist):
     WC = np.asarray((graph.W[cand] @ C.T).todense())  # (n_i, M)
     alg2 = WC.sum(axis=1) - WC[:, i]
     dist = np.hypot(graph.nodes[cand, 0] - mu[0], graph.nodes[cand, 1] - mu[1])
-    # a node that sees nothing has Alg. 2 weight 0 by vacuity, not by uniqueness: ranked
-    # with the others, such nodes filled the shortlist and the telling ones were never
-    # looked at (office, seed 3); the nearest blind nodes stay (seeing nothing where the
-    # other hypothesis would see a landmark is telling too), the rest are seeing nodes
+    # a node that sees nothing has Alg. 2 weight 0 by vacuity, not by uniqueness, and would fill
+    # the shortlist: only the nearest blind nodes stay (seeing nothing where another hypothesis
+    # would see a landmark is telling too), the rest are seeing nodes
     blind = graph.n_seen[cand] == 0
     seeing = np.flatnonzero(~blind)[np.lexsort((dist[~blind], alg2[~blind]))][:shortlist]
     near_blind = np.flatnonzero(blind)[np.argsort(dist[blind], kind="stable")][:shortlist // 3]

@@ -27,6 +27,7 @@ TWIST = "geometry_msgs/msg/Twist"
 
 
 def stamp_seconds(header) -> float:
+    """A ROS header's stamp in seconds."""
     return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
 
 
@@ -85,6 +86,7 @@ class CycleBuilder:
     _prev: float | None = None
 
     def odometry(self, t: float, v: float, omega: float):
+        """Add an odometry message's twist at stamp ``t`` (held since the previous message)."""
         self._t.append(float(t))
         self._u.append((float(v), float(omega)))
 
@@ -123,6 +125,7 @@ def _stamp(make, t: float):
 
 
 def header(make, t: float, frame: str):
+    """A std_msgs/Header at time ``t`` in ``frame`` (``make``: the bag's message factory)."""
     return make("std_msgs/msg/Header", stamp=_stamp(make, t), frame_id=frame)
 
 
@@ -146,15 +149,18 @@ def pose_msg(make, t, est, frame="map"):
 
 
 def modes_msg(make, t, estimates, frame="map"):
+    """A geometry_msgs/PoseArray of the modes' means."""
     return make(POSES, header=header(make, t, frame), poses=[_pose(make, e.x, e.y, e.theta) for e in estimates])
 
 
 def twist_msg(make, v, omega):
+    """A geometry_msgs/Twist of a command."""
     vec = lambda x=0.0, z=0.0: make("geometry_msgs/msg/Vector3", x=float(x), y=0.0, z=float(z))  # noqa: E731
     return make(TWIST, linear=vec(x=v), angular=vec(z=omega))
 
 
 def odometry_msg(make, t, pose, v, omega, frame="odom", child="base_link", cov=None):
+    """A nav_msgs/Odometry of a pose and twist (with the pose's covariance where given)."""
     c = _cov6(np.zeros((3, 3)) if cov is None else cov)
     return make(ODOMETRY, header=header(make, t, frame), child_frame_id=child,
                 pose=make("geometry_msgs/msg/PoseWithCovariance", pose=_pose(make, *pose), covariance=c),

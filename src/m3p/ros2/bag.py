@@ -150,11 +150,13 @@ class McapWriter:
         self._conns = {}
 
     def write(self, topic: str, typename: str, t: float, msg):
+        """Write ``msg`` of ``typename`` on ``topic`` at time ``t`` (the connection made on first use)."""
         if topic not in self._conns:
             self._conns[topic] = self._w.add_connection(topic, typename, typestore=self.ts)
         self._w.write(self._conns[topic], int(round(t * 1e9)), self.ts.serialize_cdr(msg, typename))
 
     def close(self):
+        """Finish the MCAP file."""
         self._w.close()
         files = list((self._tmp / "bag").glob("*.mcap"))
         shutil.move(str(files[0]), self.path)

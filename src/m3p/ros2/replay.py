@@ -38,6 +38,8 @@ def replay_bag(world, bag: Path, out: Path, *, config=None, planner: str = "m3p"
     truth = _truth_lookup(contents.ground_truth)
     log = EpisodeLog(out / "events.jsonl")
     rec = _Timeline()
+    pending = []
+    agent.subscribe(on_event=pending.append, on_decision=rec.decision)
     with McapWriter(out / "m3p.mcap") as bagw:
         make = bagw.make
         for c in contents.cycles:
@@ -50,9 +52,11 @@ def replay_bag(world, bag: Path, out: Path, *, config=None, planner: str = "m3p"
             u = np.zeros(2) if c.odometry is None else np.array(c.odometry[:2])
             det = Detections(np.array([d.id for d in c.detections], dtype=np.int64),
                              np.array([[d.range, d.bearing] for d in c.detections], dtype=float).reshape(-1, 2))
-            for ev in agent.events[rec.n_events:]:
+            for ev in pending:
                 log.event(ev["t"], ev["type"], **{k: v for k, v in ev.items() if k not in ("t", "type")})
-            rec.n_events = len(agent.events)
+                if ev["type"] == "init" and rec.init is None:
+                    rec.init = ev
+            pending.clear()
             log.step(c.t, pose, u, False, det, agent.belief if agent.belief is not None else GaussianMixtureBelief.empty())
     log.close()
     log.save(out / "log.npz", world)
@@ -86,9 +90,13 @@ class _Timeline:
     """Modes over time and the first localization, for the summary."""
 
     def __init__(self):
-        self.n_events = 0
+        self.init = None  # the first initialization's event
+        self.replans = 0
         self.modes = []  # (t, count)
         self.t_localized = None
+
+    def decision(self, _):
+        self.replans += 1
 
     def after(self, agent, t):
         n = 0 if agent.belief is None else len(agent.belief)
@@ -99,9 +107,9 @@ class _Timeline:
 
     def summary(self, agent, world, bag, contents, truth, seed) -> dict:
         est = agent.estimate if agent.localized else None
-        init = next((e for e in agent.events if e["type"] == "init"), None)
+        init = self.init
         s = {"bag": str(bag), "world": world.name, "planner": agent.planner.name, "seed": seed,
-             "scans": len(contents.cycles), "replans": len(agent.decisions),
+             "scans": len(contents.cycles), "replans": self.replans,
              "initial_modes": None if init is None else int(init["modes"]),
              "duration_s": round(contents.cycles[-1].t - contents.cycles[0].t, 3) if contents.cycles else 0.0,
              "localized": agent.localized, "time_to_localize_s": None, "localized_at_stamp_s": None, "pose": None,

@@ -88,6 +88,13 @@ class SimEnv:
         self.last_u, self.last_bumped, self.last_travel, self.last_kidnapped = np.zeros(2), False, 0.0, False
         return self.last
 
+    def kidnap(self, pose):
+        """Carry the robot to ``pose`` (x, y, theta) now: a kidnapping the agent is not told of."""
+        pose = np.array(pose, dtype=float)
+        check_pose(self.world, pose, "kidnap pose")
+        self.robot.pose = pose.copy()
+        self.kidnapped_at, self.last_kidnapped = self.t, True
+
     def step(self, cmd):
         """Hold ``cmd`` (v, omega) for one cycle. Returns (detections, (v, omega, dt), bumped)."""
         if self.robot is None:

@@ -25,6 +25,8 @@ LOG_MODES_MAX = 2000  # a step with more modes keeps only their count
 
 
 class EpisodeLog:
+    """An episode's record: one row per cycle (time, true pose, command, contact, detections, every
+    mode) and the events, written to ``events_path`` as they happen."""
     def __init__(self, events_path: Path | None = None):
         self.t, self.true_pose, self.u, self.collided = [], [], [], []
         self.det_ids, self.det_z, self.det_n = [], [], []
@@ -37,6 +39,7 @@ class EpisodeLog:
             self._fh = open(events_path, "w")
 
     def step(self, t, true_pose, u, collided, det, belief):
+        """Record one cycle."""
         self.t.append(t)
         self.true_pose.append(np.array(true_pose, dtype=float))
         self.u.append(np.array(u, dtype=float))
@@ -55,6 +58,7 @@ class EpisodeLog:
         self.mode_n.append(len(belief))
 
     def event(self, t, type_, **data):
+        """Record an event (and write it to the events file at once)."""
         ev = {"t": round(float(t), 6), "type": type_, **data}
         self.events.append(ev)
         if self._fh is not None:
@@ -62,11 +66,13 @@ class EpisodeLog:
             self._fh.flush()
 
     def close(self):
+        """Close the events file."""
         if self._fh is not None:
             self._fh.close()
             self._fh = None
 
     def save(self, path: Path, world):
+        """Write the per-cycle arrays as ``log.npz``."""
         np.savez_compressed(path, **self.arrays(world))
 
     def arrays(self, world) -> dict:
@@ -74,7 +80,9 @@ class EpisodeLog:
         def offs(n):
             return np.concatenate([[0], np.cumsum(n)]).astype(np.int64)
 
-        cat = lambda xs, shape: np.concatenate(xs) if xs else np.zeros((0,) + shape)
+        def cat(xs, shape):
+            return np.concatenate(xs) if xs else np.zeros((0,) + shape)
+
         return dict(
             t=np.array(self.t), true_pose=np.array(self.true_pose).reshape(-1, 3),
             u=np.array(self.u).reshape(-1, 2), collided=np.array(self.collided, dtype=bool),

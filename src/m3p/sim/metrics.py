@@ -16,6 +16,7 @@ def pose_errors(mean, truth) -> tuple[float, float]:
 
 
 def is_correct(mean, truth) -> bool:
+    """Whether an estimate (x, y, theta) is within 0.2 m and 0.3 rad of the truth."""
     err, herr = pose_errors(mean, truth)
     return err <= CORRECT_M and herr <= CORRECT_RAD
 

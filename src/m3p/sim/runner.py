@@ -48,12 +48,14 @@ class Episode:
 
 
 def make_env(world, cfg: Config, seed: int, opt: EpisodeOptions) -> SimEnv:
+    """The simulated robot of an episode."""
     return SimEnv(world, seed, true_pose=opt.true_pose, p_miss=opt.p_miss,
                   false_positive_rate=opt.false_positive_rate, noise_scale=opt.noise_scale,
                   kidnap_at=opt.kidnap_at, kidnap_to=opt.kidnap_to, start_clearance=cfg.planner.clearance_margin)
 
 
 def make_agent(world, cfg: Config, seed: int, opt: EpisodeOptions) -> LocalizationAgent:
+    """The agent of an episode (running errands once localized when a kidnapping is scheduled)."""
     # with a kidnapping scheduled a localized robot runs errands (random waypoints on its one
     # estimate) instead of stopping, so that there is something to be kidnapped from
     errands = "random" if opt.kidnap_at is not None else None
@@ -62,6 +64,9 @@ def make_agent(world, cfg: Config, seed: int, opt: EpisodeOptions) -> Localizati
 
 
 def run_episode(world, config: Config | None = None, seed: int = 0, options: EpisodeOptions | None = None) -> Episode:
+    """One kidnapped-robot episode: a SimEnv and a LocalizationAgent stepped in turn until
+    localization (after a scheduled kidnapping) or ``config.max_time``; the log, the Decisions
+    and the summary. With ``options.out_dir`` the log and summary are written there."""
     cfg = config or Config()
     opt = options or EpisodeOptions()
     wall0 = time.perf_counter()
@@ -70,18 +75,20 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
     out = Path(opt.out_dir) if opt.out_dir else None
     rec = _Recorder(EpisodeLog(out / "events.jsonl" if out else None), opt.progress or (lambda s: None),
                     agent, env, opt.oracle)
+    made = []  # every Decision of the agent's planner, as it plans
+    agent.subscribe(on_event=rec.pending.append, on_decision=made.append)
     det = env.reset()
     cmd = agent.step(det)
     rec.after_step(det)
-    n_executed = len(agent.decisions)
+    n_executed = len(made)
     while not rec.finished(opt.kidnap_at) and env.t < cfg.max_time - 1e-9:
         issued_while_initializing = agent.phase == INITIALIZING
         det, odom, bumped = env.step(cmd)
         rec.after_move(issued_while_initializing)
-        n_executed = len(agent.decisions)  # the plans made so far have been acted on
+        n_executed = len(made)  # the plans made so far have been acted on
         cmd = agent.step(det, odom, bumped)
         rec.after_step(det)
-    decisions = agent.decisions[:n_executed]  # a plan made at the last scan was never executed
+    decisions = made[:n_executed]  # a plan made at the last scan was never executed
     summary = rec.summary(world, opt, seed, decisions, time.perf_counter() - wall0)
     rec.log.close()
     if out:
@@ -98,7 +105,7 @@ class _Recorder:
         self.log, self.say, self.agent, self.env = log, say, agent, env
         self.oracle = oracle
         self.oracle_s = None
-        self.n_events = 0
+        self.pending = []  # the agent's events since the last cycle (it hands them over as they happen)
         self.initial_modes = None
         self.alarms = []  # (time, the belief still held the truth) per detector alarm
         self.reinits = 0
@@ -134,9 +141,10 @@ class _Recorder:
             self.n_modes = len(b)
         else:
             self.n_modes = None
-        for ev in agent.events[self.n_events:]:
+        events = self.pending[:]
+        self.pending.clear()  # (the agent holds this list's append)
+        for ev in events:
             self._record(ev)
-        self.n_events = len(agent.events)
         self.log.step(t, env.pose, env.last_u, env.last_bumped, det, b)
         if agent.localized and not self.was_localized:
             self.t_localized = t

@@ -168,6 +168,7 @@ def _dedupe(lms, tol=0.002):
 
 
 def write_world(d: dict, path: Path):
+    """Write a generated world's dict as a YAML world file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix == ".json":

@@ -22,7 +22,7 @@ import yaml
 from scipy import ndimage
 
 from ..errors import WorldError
-from ..jit import available as jit_available, njit
+from ..jit import njit
 from .files import read_text_file
 
 MAP_KEYS = {"image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh", "mode"}
@@ -48,6 +48,7 @@ class OccupancyGrid:
 
     @property
     def shape(self):
+        """(rows, cols) of the map's cells."""
         return self.occupied.shape
 
     def _rot(self):
@@ -75,26 +76,8 @@ class OccupancyGrid:
         is the nearest of the point's cell or of one of its 8 neighbours (always, but for
         ties within a fraction of a cell)."""
         cr = self.to_cells(points)
-        if jit_available():  # the same operations, one loop (numpy's is about 90 calls a batch)
-            return _signed_distance_kernel(np.ascontiguousarray(cr), self.occupied, self._nearest[0],
-                                           self._nearest[1], float(self.resolution))
-        H, W = self.shape
-        col, row = np.floor(cr[:, 0]).astype(np.int64), np.floor(cr[:, 1]).astype(np.int64)
-        inside = (col >= 0) & (col < W) & (row >= 0) & (row < H)
-        out = np.full(len(cr), -0.5 * self.resolution)
-        k = np.flatnonzero(inside)
-        k = k[~self.occupied[row[k], col[k]]]
-        best = np.full(len(k), np.inf)
-        for dr in (-1, 0, 1):
-            for dc in (-1, 0, 1):
-                r = np.clip(row[k] + dr, -1, H) + 1  # into the padded arrays
-                c = np.clip(col[k] + dc, -1, W) + 1
-                nr, nc = self._nearest[0][r, c], self._nearest[1][r, c]
-                gx = np.maximum(np.maximum(nc - cr[k, 0], 0.0), cr[k, 0] - (nc + 1))
-                gy = np.maximum(np.maximum(nr - cr[k, 1], 0.0), cr[k, 1] - (nr + 1))
-                best = np.minimum(best, np.hypot(gx, gy))
-        out[k] = best * self.resolution
-        return out
+        return _signed_distance_kernel(np.ascontiguousarray(cr), self.occupied, self._nearest[0], self._nearest[1],
+                                       float(self.resolution))
 
     def boundary_segments(self) -> np.ndarray:
         """(K, 4) map-frame segments along every edge between an occupied and a free cell
@@ -116,6 +99,7 @@ class OccupancyGrid:
         return np.column_stack([p, q])
 
     def content_bytes(self) -> bytes:
+        """What identifies the map's content for the caches (cells, resolution, origin)."""
         return (np.packbits(self.occupied).tobytes() + repr((self.shape, self.resolution,
                                                              tuple(map(float, self.origin)))).encode())
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..config import MotionConfig, SensorConfig
 from ..geometry import nearest_segment_distance, point_segment_distance, points_in_polygon, polygon_edges
-from ..jit import available as jit_available, njit
+from ..jit import njit
 from .occupancy import OccupancyGrid
 
 
@@ -81,6 +81,7 @@ class World:
 
     @property
     def unique_ids(self) -> np.ndarray:
+        """The landmark ids that occur once in the map."""
         ids, counts = np.unique(self.landmark_ids, return_counts=True)
         return ids[counts == 1]
 
@@ -114,20 +115,9 @@ class World:
         if not cached or len(pts) < 64:
             return self.clearance(pts) < need
         grid, origin, res = self.clearance_grid(min(cached))
-        if jit_available():  # the same decisions in one loop
-            out, unsure = _grid_decide(np.ascontiguousarray(pts), grid, float(origin[0]), float(origin[1]), float(res),
-                                       float(res * np.sqrt(0.5)), float(need))
-            unsure = np.flatnonzero(unsure)
-            if len(unsure):
-                out[unsure] = self.clearance(pts[unsure]) < need
-            return out
-        ix = np.floor((pts[:, 0] - origin[0]) / res).astype(np.int64)
-        iy = np.floor((pts[:, 1] - origin[1]) / res).astype(np.int64)
-        inside = (ix >= 0) & (iy >= 0) & (ix < grid.shape[0]) & (iy < grid.shape[1])
-        g = np.where(inside, grid[np.clip(ix, 0, grid.shape[0] - 1), np.clip(iy, 0, grid.shape[1] - 1)], -np.inf)
-        half_diag = res * np.sqrt(0.5)
-        out = g + half_diag < need  # surely in collision (outside the grid: outside the bounds)
-        unsure = np.flatnonzero(inside & (g - half_diag < need) & ~out)
+        out, unsure = _grid_decide(np.ascontiguousarray(pts), grid, float(origin[0]), float(origin[1]), float(res),
+                                   float(res * np.sqrt(0.5)), float(need))
+        unsure = np.flatnonzero(unsure)
         if len(unsure):
             out[unsure] = self.clearance(pts[unsure]) < need
         return out
