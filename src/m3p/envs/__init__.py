@@ -7,8 +7,8 @@
 
 from gymnasium.envs.registration import register
 
-from .active_localization import ActiveLocalizationEnv, M3PPolicy
+from .active_localization import ActiveLocalizationEnv, M3PExpert, M3PObservationPolicy, belief_from_observation
 
 register(id="m3p/ActiveLocalization-v0", entry_point="m3p.envs.active_localization:ActiveLocalizationEnv")
 
-__all__ = ["ActiveLocalizationEnv", "M3PPolicy"]
+__all__ = ["ActiveLocalizationEnv", "M3PExpert", "M3PObservationPolicy", "belief_from_observation"]
