@@ -230,6 +230,11 @@ def build_parser():
     f.add_argument("--config", type=Path, metavar="FILE",
                    help="parameters from a YAML or JSON file, as for run and bench: what they cost on the same "
                         "beliefs (not with --scaling)")
+    f.add_argument("--soak", type=float, metavar="HOURS",
+                   help="instead: one agent for HOURS of simulated time, kidnapped every 10 minutes and driven by "
+                        "an outside driver once localized: recoveries, peak memory per hour, exceptions (JSON)")
+    f.add_argument("--soak-world", default="office", metavar="WORLD",
+                   help="the world of --soak (default office)")
     return p
 
 
@@ -281,6 +286,18 @@ def _dispatch(args):
         res = run_scaling(log=lambda s: print(s, file=sys.stderr, flush=True))
         print(json.dumps(res) if args.json else scaling_markdown(res))
         return 0
+    if args.cmd == "perf" and args.soak is not None:
+        from .config import Config
+        from .soak import soak
+
+        if not 0 < args.soak <= 1000:
+            raise ConfigError(f"--soak must be in (0, 1000] hours, got {args.soak!r}")
+        overrides = read_overrides(args.config) if args.config else None
+        config = with_overrides(Config(), overrides, str(args.config)) if overrides else None
+        res = soak(load_world(args.soak_world), hours=args.soak, config=config,
+                   progress=lambda s: print(s, file=sys.stderr, flush=True))
+        print(json.dumps(res, indent=None if args.json else 2))
+        return 0 if res["exception"] is None else 1
     if args.cmd == "perf":
         from .config import Config
         from .perf import run_perf
@@ -367,7 +384,10 @@ def _replay(args):
 
     world = load_world(args.world)
     _writable_dir(args.out)
-    say = (lambda s: print(s, file=sys.stderr, flush=True))
+
+    def say(line):
+        print(line, file=sys.stderr, flush=True)
+
     s = replay_bag(world, args.bag, args.out, planner=args.planner, seed=args.seed, odom_topic=args.odom_topic,
                    detections_topic=args.detections_topic, say=say)
     errors = []
