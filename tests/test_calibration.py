@@ -100,5 +100,5 @@ def test_rollouts_use_the_agents_temper_and_agents_sharing_a_context_keep_their_
     assert set(seen) == {0.3} == {other.temper}
     seen.clear()
     calibrated.observe([])
-    assert seen == [calibrated.temper] and calibrated.temper > 0.9
+    assert seen[0] == calibrated.temper > 0.9  # its scan (then its look-alikes', at full strength)
     assert not hasattr(ctx.tracker, "temper")  # nothing of an agent's is kept in what they share

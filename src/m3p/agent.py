@@ -21,6 +21,7 @@ scans any more.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections import deque
@@ -33,6 +34,7 @@ from .belief import MultiHypothesisTracker
 from .belief.calibration import TemperCalibration
 from .belief.consistency import KidnapDetector
 from .belief.initial import dense_prior
+from .belief.lookalikes import CERTIFIED_NATS, LookAlikes
 from .config import Config
 from .models import Detections, LandmarkSensor, UnicycleModel
 from .planning.base import PlanningContext
@@ -74,6 +76,10 @@ class Estimate:
     cov: np.ndarray
     weight: float
     mode_id: int = -1
+    # the certificate (m3p.belief.lookalikes): whether the recent scans favour this mode over
+    # every look-alike place of the map by CERTIFIED_NATS, and the smallest such log-odds (nats)
+    certified: bool = False
+    margin: float | None = None
 
 
 def make_context(world, config: Config, use_cache: bool = True) -> PlanningContext:
@@ -146,6 +152,7 @@ class LocalizationAgent:
         self._planned_ids = None
         self._collision_plan = False  # the current plan was made because a collision was expected
         self._init = None
+        self.lookalikes: LookAlikes | None = None  # the initialization's modes, tracked apart
         self._last_cmd = np.zeros(2)
         self.detector = KidnapDetector(self.config.detector)
         # the temper of this agent's scans and rollouts: the configuration's, or calibrated
@@ -163,10 +170,15 @@ class LocalizationAgent:
 
     @property
     def estimate(self) -> Estimate | None:
-        """The heaviest mode, or None before the first step."""
+        """The heaviest mode, with its certificate against the map's look-alikes, or None before
+        the first step."""
         if self.belief is None or len(self.belief) == 0:
             return None
-        return self._estimate(self.belief.best())
+        e = self._estimate(self.belief.best())
+        if self.lookalikes is not None:
+            margin = self.lookalikes.margin(np.array([e.x, e.y, e.theta]), e.cov)
+            e = dataclasses.replace(e, certified=bool(margin >= CERTIFIED_NATS), margin=margin)
+        return e
 
     @property
     def modes(self) -> list[Estimate]:
@@ -270,12 +282,16 @@ class LocalizationAgent:
             raise ValueError(f"odometry dt must be in (0, 1] s, got {dt!r}")
         return np.array([v, w]), dt
 
+    def _substeps(self, dt):
+        """(count, length): dt in sub-steps no longer than the motion model's dt."""
+        n = max(1, math.ceil(dt / self.motion.dt - 1e-9))
+        return n, dt / n
+
     def _advance(self, u, dt, det, temper=None):
         """Predict over dt (in sub-steps no longer than the motion model's dt), then update with
         ``temper`` (default this agent's)."""
         temper = self.temper if temper is None else temper
-        n = max(1, math.ceil(dt / self.motion.dt - 1e-9))
-        h = dt / n
+        n, h = self._substeps(dt)
         b = self.belief
         for _ in range(n - 1):
             b = self.tracker.predict_belief(b, u, dt=h)
@@ -307,6 +323,7 @@ class LocalizationAgent:
         if self._unsure() and s.turn < ic.max_turn_steps:
             return Command(0.0, 0.5 * self.world.motion.max_turn_rate)
         b = self.belief
+        self.lookalikes = LookAlikes(b, self.config.detector.p_nominal)
         self._event("init", modes=len(b), means=b.means, weights=b.weights, ids=b.ids, prior_modes=s.prior_modes,
                     updates=s.updates, history=s.history, turn_steps=s.turn)
         self._set_phase()
@@ -342,6 +359,9 @@ class LocalizationAgent:
             self.policy = BumpRecovery(self._last_cmd, self.world.motion, wedged=wedged)
             self._event("bump", command=self._last_cmd.copy())
         self.belief, info = self._advance(u, dt, det)
+        if self.lookalikes is not None:  # (None for a belief given to the agent, not initialized by it)
+            n, h = self._substeps(dt)
+            self.lookalikes.step(self.tracker, u, h, n, det)
         if self._calibration is not None:
             self._calibration.update(info)
         if info.pruned:

@@ -122,7 +122,11 @@ def verdict(s: dict) -> str:
         return f"not localized in {s['sim_time_s']:.1f} s, {tail}"
     err = s["final_error_m"]
     where = f"error {100 * err:.1f} cm" if err < 1.0 else f"error {err:.2f} m"
-    return f"localized {'correctly' if s['correct'] else 'WRONGLY'} at {s['time_to_localize_s']:.1f} s, {where}, {tail}"
+    m = s.get("margin")
+    cert = ("" if m is None else f", {'certified' if s['certified'] else 'not certified'} against "
+            f"{s['lookalikes_tested']} look-alikes (margin {m if isinstance(m, str) else f'{m:.1f}'} nats)")
+    return (f"localized {'correctly' if s['correct'] else 'WRONGLY'} at {s['time_to_localize_s']:.1f} s, {where}, "
+            f"{tail}{cert}")
 
 
 def build_parser():

@@ -92,6 +92,12 @@ def summarize(records) -> dict:
                 "false_alarms": int(sum(r.get("false_alarms", 0) for r in ran)),
                 "sim_hours": float(sum(r.get("sim_time_s", 0.0) for r in ran)) / 3600.0,
                 "reinits": int(sum(r.get("reinits", 0) for r in ran)),
+                # the final estimate's certificate (episodes that record it)
+                "certificate_recorded": sum(1 for r in ran if "certified" in r),
+                "certified_correct": sum(1 for r in ran if r.get("certified") and r.get("correct")),
+                "certified_wrong": sum(1 for r in ran if r.get("certified") and r.get("localized")
+                                       and not r.get("correct")),
+                "correct": sum(1 for r in ran if r.get("correct")),
             }
     return out
 
@@ -258,6 +264,11 @@ def _report_lines(stats, records, command):
             if s["errors"]:
                 lines[-1] += f" ({s['errors']} errors)"
         lines.append("")
+        certs = [(p, byp[p]) for p in _order(byp) if byp[p]["certificate_recorded"]]
+        if certs:
+            lines += ["Certificates against the map's look-alikes (`certified`: the final estimate's): "
+                      + "; ".join(f"{p}: {s['certified_correct']} of {s['correct']} correct certified, "
+                                  f"{s['certified_wrong']} of {s['wrong_mode']} wrong certified" for p, s in certs), ""]
     lines += ["![success](success.png)", "", "![time to localize](time_to_localize.png)", "",
               "![planning time](planning_time.png)", ""]
     return lines

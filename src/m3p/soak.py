@@ -36,7 +36,8 @@ class _Kidnappings:
         self.rows = []
 
     def kidnapped(self, t):
-        self.rows.append({"t": round(t, 3), "noticed_s": None, "localized_s": None, "correct": None})
+        self.rows.append({"t": round(t, 3), "noticed_s": None, "localized_s": None, "correct": None,
+                          "certified": None})
 
     def on_event(self, ev, env, agent):
         if not self.rows:
@@ -48,6 +49,7 @@ class _Kidnappings:
             best = agent.estimate
             row["localized_s"] = round(ev["t"] - row["t"], 3)
             row["correct"] = bool(is_correct((best.x, best.y, best.theta), env.pose))
+            row["certified"] = best.certified  # against the map's look-alikes (m3p.belief.lookalikes)
 
 
 def soak(world, hours: float = 8.0, kidnap_every_s: float = 600.0, seed: int = 0, config: Config | None = None,
@@ -91,6 +93,8 @@ def soak(world, hours: float = 8.0, kidnap_every_s: float = 600.0, seed: int = 0
             "kidnappings": len(rows), "noticed": sum(r["noticed_s"] is not None for r in rows),
             "recovered": sum(bool(r["correct"]) for r in rows),
             "wrong": sum(r["correct"] is False for r in rows),
+            "certified": sum(bool(r["certified"]) for r in rows),
+            "wrong_and_certified": sum(r["correct"] is False and bool(r["certified"]) for r in rows),
             "peak_rss_mb_by_hour": peaks,
             "rss_growth_after_hour_1_mb": round(peaks[-1] - peaks[0], 1) if len(peaks) > 1 else None,
             "events_kept": len(agent.events), "decisions_kept": len(agent.decisions), "replans": agent.replans,

@@ -13,6 +13,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from ..agent import INITIALIZING, LocalizationAgent
 from ..belief import GaussianMixtureBelief
 from ..config import Config
@@ -220,6 +222,10 @@ class _Recorder:
             # true mode lost are recoveries, counted in detector_alarms only)
             "false_alarms": sum(1 for a, held in self.alarms if held and (k is None or a < k)),
             "reinits": self.reinits,
+            # the final estimate's certificate against the map's look-alikes (m3p.belief.lookalikes)
+            "certified": bool(best is not None and best.certified),
+            "margin": None if best is None or best.margin is None else _finite(best.margin),
+            "lookalikes_tested": _tested(agent, best),
             "software": software(),  # what made it: m3p's and the libraries' versions, the CPU
         }
         if opt.oracle:
@@ -227,6 +233,17 @@ class _Recorder:
             s["oracle_time_s"] = self.oracle_s
             s["oracle_ratio"] = (round(self.t_localized / self.oracle_s, 6) if localized and self.oracle_s else None)
         return s
+
+
+def _finite(x):
+    """A margin for JSON: rounded, or the strings "inf" / "-inf"."""
+    return round(float(x), 3) if np.isfinite(x) else ("inf" if x > 0 else "-inf")
+
+
+def _tested(agent, best) -> int:
+    if agent.lookalikes is None or best is None:
+        return 0
+    return len(agent.lookalikes.elsewhere(np.array([best.x, best.y, best.theta]), best.cov))
 
 
 def _peak_rss_mb():

@@ -1,0 +1,122 @@
+"""The map's look-alikes of a localization, and the certificate of an answer against them.
+
+A belief that has pruned down to one mode may have pruned the truth on evidence that says
+nothing about which room the robot is in: how well two look-alike places explain the same
+detections differs by a few nats of approximation error (a pose a few centimetres or degrees
+off), scan after scan. So the modes the initialization ended with, the places of the map that
+the first scans could not tell apart, are kept apart from the belief: each is tracked on its own
+with the same scans and odometry (the tracker's step, a mixture of one mode each, never pruned
+or merged; from a small cloud of poses about it, since the initialization's mode may be off by
+more than its covariance says), and for the last ``WINDOW`` scans each keeps the evidence it
+cannot explain: predicted landmarks it was sure to see and did not, and detections of map ids it
+cannot match (the kidnap detector's counts). Those tell places apart; the residuals of
+detections that both explain do not. The certificate of the belief's heaviest mode: its margin
+is, against every place elsewhere, the log-odds of the items that place could not explain and
+the winner's place could, over the recent scans; it is certified when the smallest reaches
+``CERTIFIED_NATS``. An item is worth log((1 - p) / p) nats, p the share of items a hypothesis
+holding the truth still fails to explain (DetectorConfig.p_nominal, set to cover misses,
+clutter and excess noise: 0.25, 1.1 nats an item), so that a robot whose detector misses and
+invents more than the model says is not certified on a few chance items.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..geometry import pose_residual
+from .misses import MissLedger
+
+WINDOW = 100  # scans (10 s at the models' 10 Hz): the evidence the certificate weighs
+CERTIFIED_NATS = math.log(100.0)  # the winner 100 times likelier than each look-alike
+SAME_PLACE_D2 = 16.0  # squared Mahalanobis distance (3 dof, 99.9%) within which two poses are one place
+# each place is tracked from a cloud of poses about the initialization's mode, as its mode may be
+# off by more than its covariance says (the prior's grid); the place's evidence is its best member's
+CLOUD_SHIFT = 0.05  # m: members this far off in +-x and +-y
+CLOUD_TURN = 0.05  # rad: members at -5 ... +5 times this in heading
+MAX_PLACES = 64  # the heaviest of the initialization's modes kept as places (a floor's cost bound)
+
+
+class LookAlikes:
+    """The look-alike places of ``belief``'s modes (the initialization's), tracked from now on."""
+
+    def __init__(self, belief, p_nominal: float = 0.25):
+        keep = np.argsort(-belief.log_weights, kind="stable")[:MAX_PLACES]
+        belief = belief.subset(np.sort(keep))
+        turns = np.column_stack([np.zeros((11, 2)), np.arange(-5, 6) * CLOUD_TURN])
+        shifts = CLOUD_SHIFT * np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]])
+        offsets = np.concatenate([turns, shifts])
+        M, K = len(belief), len(offsets)
+        self.place = np.repeat(np.arange(M), K)  # each member's place
+        self.means = (belief.means[:, None, :] + offsets[None]).reshape(-1, 3)
+        self.covs = np.repeat(belief.covs, K, axis=0)
+        self.beta = np.zeros(M * K)
+        self.misses: MissLedger | None = None
+        self.unexplained = np.zeros((WINDOW, M * K))  # (scan slot, member) items it could not explain
+        self.scans = 0
+        self.item_nats = math.log((1.0 - p_nominal) / p_nominal)
+
+    def __len__(self):
+        return int(self.place.max()) + 1 if len(self.place) else 0
+
+    def step(self, tracker, u, dt: float, substeps: int, det):
+        """Move every look-alike by control u for ``substeps`` sub-steps of ``dt`` s and update it
+        with the scan ``det``, as the agent's belief is; keep each one's log-likelihood."""
+        M = len(self.means)
+        if M == 0:
+            return
+        u = np.asarray(u, dtype=float)
+        means, covs = self.means, self.covs
+        for _ in range(substeps - 1):
+            means, covs = tracker.predict(means, covs, u, dt=dt)
+        accounts = self.misses if tracker.keeps_accounts else None
+        m, P, lw, bt, _, aux = tracker.step_batch(
+            means[:, None], covs[:, None], np.zeros((M, 1)), self.beta[:, None], np.ones((M, 1), dtype=bool),
+            np.broadcast_to(u, (M, 2)), np.broadcast_to(det.ids, (M, len(det.ids))),
+            np.broadcast_to(det.z, (M, len(det.ids), 2)), temper=1.0, dt=dt, misses=accounts, finish=False)
+        self.means, self.covs, self.beta = m[:, 0], P[:, 0], bt[:, 0]
+        self.misses = aux["misses"] if tracker.keeps_accounts else None
+        self.unexplained[self.scans % WINDOW] = aux["unexplained"][:, 0]
+        self.scans += 1
+
+    def margin(self, mean, cov) -> float:
+        """The smallest log-odds (nats) of the place at the pose ``mean`` (covariance ``cov``)
+        against each place elsewhere, from what each could not explain of the recent scans:
+        +inf where there is no other place, -inf where none is at that pose."""
+        if len(self.means) == 0:
+            return -math.inf
+        here = self._here(mean, cov)
+        if not here.any():
+            return -math.inf
+        if here.all():
+            return math.inf
+        items = self._place_items()
+        return float(self.item_nats * (items[~here].min() - items[here].min()))
+
+    def _place_items(self) -> np.ndarray:
+        """(places,) the unexplained items of each place's best member over the recent scans."""
+        total = self.unexplained[:min(self.scans, WINDOW)].sum(axis=0)
+        best = np.full(self.place.max() + 1, np.inf)
+        np.minimum.at(best, self.place, total)
+        return best
+
+    def _here(self, mean, cov) -> np.ndarray:
+        """(places,) whether a member of each place is at the pose ``mean``."""
+        d = pose_residual(self.means, mean)
+        d2 = np.einsum("na,nab,nb->n", d, np.linalg.inv(self.covs + cov), d)
+        here = np.zeros(self.place.max() + 1, dtype=bool)
+        here[self.place[d2 < SAME_PLACE_D2]] = True
+        return here
+
+    def elsewhere(self, mean, cov) -> np.ndarray:
+        """(K, 3) the places that are not at the pose ``mean`` (each its best member's pose): the
+        places the certificate tests."""
+        if len(self.means) == 0:
+            return np.zeros((0, 3))
+        total = self.unexplained[:min(self.scans, WINDOW)].sum(axis=0)
+        out = []
+        for p in np.flatnonzero(~self._here(mean, cov)):
+            k = np.flatnonzero(self.place == p)
+            out.append(self.means[k[np.argmin(total[k])]])
+        return np.array(out).reshape(-1, 3)

@@ -1,0 +1,85 @@
+"""The certificate of a localization against the map's look-alikes (m3p.belief.lookalikes)."""
+
+import math
+
+import numpy as np
+
+from m3p.belief import GaussianMixtureBelief, MultiHypothesisTracker
+from m3p.belief.lookalikes import CERTIFIED_NATS, LookAlikes
+from m3p.config import TrackerConfig
+from m3p.models import LandmarkSensor, UnicycleModel
+from m3p.world import world_from_dict
+
+P0 = np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2])
+
+
+def _twins(unique: bool):
+    """Two identical rooms side by side (markers 1 and 2 in each), and with ``unique`` a marker
+    40 that only the left room has, on its far wall."""
+    lms = [{"id": 1, "x": 2.0, "y": 1.0}, {"id": 2, "x": 2.0, "y": 1.4},
+           {"id": 1, "x": 7.0, "y": 1.0}, {"id": 2, "x": 7.0, "y": 1.4}]
+    if unique:
+        lms.append({"id": 40, "x": 0.3, "y": 1.2})
+    return world_from_dict({"bounds": [0, 0, 10, 3], "landmarks": lms})
+
+
+def _run(world, truth, turn_steps):
+    """Look-alikes at the truth and its twin 5 m on, tracked through a still robot's scans, then
+    ``turn_steps`` steps of turning in place; the truth's certificate."""
+    sensor, motion = LandmarkSensor(world), UnicycleModel(world.motion)
+    tr = MultiHypothesisTracker(motion, sensor, TrackerConfig())
+    twin = truth + np.array([5.0, 0.0, 0.0])
+    la = LookAlikes(GaussianMixtureBelief.uniform(np.array([truth, twin]), P0))
+    rng = np.random.default_rng(0)
+    x, u = truth.copy(), np.zeros(2)
+    for k in range(20 + turn_steps):
+        u = np.array([0.0, 0.0 if k < 20 else 0.3])
+        x = motion.f(x, u)
+        la.step(tr, u, motion.dt, 1, sensor.sample(x, rng=rng))
+    return la.margin(x, P0), la.margin(x + np.array([5.0, 0.0, 0.0]), P0), len(la.elsewhere(x, P0))
+
+
+def test_two_rooms_the_scans_cannot_tell_apart_give_no_certificate():
+    truth = np.array([2.8, 1.2, 0.0])  # facing markers 1 and 2 at 0.8 m
+    m_true, m_twin, tested = _run(_twins(unique=False), truth, turn_steps=120)
+    assert tested == 1
+    assert abs(m_true) < CERTIFIED_NATS and abs(m_twin) < CERTIFIED_NATS  # neither is decisively better
+
+
+def test_a_unique_marker_in_view_certifies_the_truth_and_not_its_twin():
+    truth = np.array([1.2, 1.2, 0.0])
+    world = _twins(unique=True)
+    before, _, _ = _run(world, truth, turn_steps=0)  # facing the shared markers only
+    assert before < CERTIFIED_NATS
+    m_true, m_twin, _ = _run(world, truth, turn_steps=110)  # a half turn: marker 40 comes into view
+    assert m_true >= CERTIFIED_NATS and m_twin < 0.0
+
+
+def test_a_pose_with_no_look_alike_at_it_is_not_certified_and_one_place_is_alone():
+    world = _twins(unique=False)
+    la = LookAlikes(GaussianMixtureBelief.uniform(np.array([[2.8, 1.2, 0.0], [7.8, 1.2, 0.0]]), P0))
+    assert la.margin(np.array([5.0, 2.5, 1.0]), P0) == -math.inf
+    alone = LookAlikes(GaussianMixtureBelief.uniform(np.array([[2.8, 1.2, 0.0]]), P0))
+    assert alone.margin(np.array([2.8, 1.2, 0.0]), P0) == math.inf
+    assert len(alone) == 1 and len(la) == 2
+    assert world.name
+
+
+def test_the_agent_reports_a_certificate_in_its_estimate_and_the_summary(maze):
+    from m3p.config import Config
+    from m3p.sim import run_episode
+
+    s = run_episode(maze, Config(max_time=60.0), seed=2).summary
+    assert s["localized"] and s["correct"]
+    assert s["certified"] and s["margin"] >= CERTIFIED_NATS and s["lookalikes_tested"] >= 1
+
+
+def test_the_verdict_line_says_whether_the_answer_is_certified():
+    from m3p.cli import verdict
+
+    s = {"localized": True, "correct": False, "time_to_localize_s": 4.3, "final_error_m": 3.85, "replans": 5,
+         "collisions": 0, "certified": False, "margin": 2.4, "lookalikes_tested": 7, "sim_time_s": 4.3}
+    assert verdict(s).endswith("not certified against 7 look-alikes (margin 2.4 nats)")
+    assert "WRONGLY" in verdict(s)
+    s.update(correct=True, certified=True, margin="inf", lookalikes_tested=0)
+    assert verdict(s).endswith(", certified against 0 look-alikes (margin inf nats)")
