@@ -85,6 +85,7 @@ def test_the_soak_run_reports_each_kidnapping_and_its_memory():
     assert r["sim_time_s"] == pytest.approx(180.0, abs=0.2)
     assert r["kidnappings"] == len(r["per_kidnapping"]) >= 2
     assert r["noticed"] <= r["kidnappings"] and r["recovered"] + r["wrong"] <= r["noticed"]
+    assert r["certified"] <= r["recovered"] + r["wrong"] and r["certified_wrong"] <= r["certified"]
     assert r["events_kept"] <= 1000 and r["replans"] >= r["decisions_kept"]
     again = soak(load_world("four-rooms"), hours=0.05, kidnap_every_s=60.0, seed=2)
     assert again["per_kidnapping"] == r["per_kidnapping"]  # one seed, the same run

@@ -68,7 +68,8 @@ class Command(NamedTuple):
 
 @dataclass(frozen=True)
 class Estimate:
-    """One mode: pose (m, m, rad), covariance ``cov`` (3, 3), weight, and the mode's id."""
+    """One mode: pose (m, m, rad), covariance ``cov`` (3, 3), weight, the mode's id, and for
+    :attr:`LocalizationAgent.estimate` its certificate (``certified``, ``margin`` in nats)."""
 
     x: float
     y: float

@@ -30,14 +30,26 @@ def _peak_rss_mb() -> float:
 
 class _Kidnappings:
     """Each kidnapping's fate, from the agent's events: noticed (the agent restarted global
-    localization) and localized again, correctly or not, before the next."""
+    localization), localized again, correctly or not, and certified (the estimate's certificate
+    against the map's look-alikes, while the robot drives on), before the next."""
 
     def __init__(self):
         self.rows = []
 
     def kidnapped(self, t):
         self.rows.append({"t": round(t, 3), "noticed_s": None, "localized_s": None, "correct": None,
-                          "certified": None})
+                          "certified_s": None, "certified_correct": None})
+
+    def check_certificate(self, agent, env):
+        """Once localized after the last kidnapping: when the estimate was first certified, and
+        whether it was right then."""
+        row = self.rows[-1] if self.rows else None
+        if row is None or row["localized_s"] is None or row["certified_s"] is not None or not agent.localized:
+            return
+        best = agent.estimate
+        if best.certified:
+            row["certified_s"] = round(env.t - row["t"], 3)
+            row["certified_correct"] = bool(is_correct((best.x, best.y, best.theta), env.pose))
 
     def on_event(self, ev, env, agent):
         if not self.rows:
@@ -49,7 +61,6 @@ class _Kidnappings:
             best = agent.estimate
             row["localized_s"] = round(ev["t"] - row["t"], 3)
             row["correct"] = bool(is_correct((best.x, best.y, best.theta), env.pose))
-            row["certified"] = best.certified  # against the map's look-alikes (m3p.belief.lookalikes)
 
 
 def soak(world, hours: float = 8.0, kidnap_every_s: float = 600.0, seed: int = 0, config: Config | None = None,
@@ -75,6 +86,7 @@ def soak(world, hours: float = 8.0, kidnap_every_s: float = 600.0, seed: int = 0
                 next_kidnap += kidnap_every_s
             det, odom, bumped = env.step(cmd)
             cmd = agent.observe(det, odom, bumped, commanded=cmd)
+            fates.check_certificate(agent, env)
             if cmd is None and agent.localized:
                 driving = _drive(driver, agent, driving, rng)
                 cmd = driving.command
@@ -93,8 +105,8 @@ def soak(world, hours: float = 8.0, kidnap_every_s: float = 600.0, seed: int = 0
             "kidnappings": len(rows), "noticed": sum(r["noticed_s"] is not None for r in rows),
             "recovered": sum(bool(r["correct"]) for r in rows),
             "wrong": sum(r["correct"] is False for r in rows),
-            "certified": sum(bool(r["certified"]) for r in rows),
-            "wrong_and_certified": sum(r["correct"] is False and bool(r["certified"]) for r in rows),
+            "certified": sum(r["certified_s"] is not None for r in rows),
+            "certified_wrong": sum(r["certified_correct"] is False for r in rows),
             "peak_rss_mb_by_hour": peaks,
             "rss_growth_after_hour_1_mb": round(peaks[-1] - peaks[0], 1) if len(peaks) > 1 else None,
             "events_kept": len(agent.events), "decisions_kept": len(agent.decisions), "replans": agent.replans,
