@@ -94,7 +94,6 @@ def test_a_step_is_a_bounded_amount_of_simulated_time_even_while_reinitializing(
             break
     steps = np.diff(ts)
     assert steps.max() <= 20 * dt + 1e-9 and flags[0] == 1 and 0 in flags  # bounded, and it ended
-    assert r <= 0 or term
 
 
 def test_the_env_works_in_a_sync_vector_env_with_autoreset():

@@ -56,13 +56,11 @@ def test_a_unique_marker_in_view_certifies_the_truth_and_not_its_twin():
 
 
 def test_a_pose_with_no_look_alike_at_it_is_not_certified_and_one_place_is_alone():
-    world = _twins(unique=False)
     la = LookAlikes(GaussianMixtureBelief.uniform(np.array([[2.8, 1.2, 0.0], [7.8, 1.2, 0.0]]), P0))
     assert la.margin(np.array([5.0, 2.5, 1.0]), P0) == -math.inf
     alone = LookAlikes(GaussianMixtureBelief.uniform(np.array([[2.8, 1.2, 0.0]]), P0))
     assert alone.margin(np.array([2.8, 1.2, 0.0]), P0) == math.inf
     assert len(alone) == 1 and len(la) == 2
-    assert world.name
 
 
 def test_the_agent_reports_a_certificate_in_its_estimate_and_the_summary(maze):

@@ -116,8 +116,9 @@ class LocalizationAgent:
     models, grid and graph: many episodes in one world pay for them once. ``history``: how many
     of the newest events and decisions :attr:`events` and :attr:`decisions` keep (None: all;
     an agent that runs for days keeps a bounded history, and :meth:`subscribe` hands every
-    one to a sink as it happens). Operators' messages (resets, localizations, planner
-    fallbacks with the exception's traceback, replans at DEBUG) go to the ``m3p.agent`` logger.
+    one to a sink as it happens). Operators' messages (resets, localizations, kidnap alarms,
+    planner fallbacks, replans at DEBUG) go to the ``m3p.agent`` logger, a planner's exception
+    with its traceback to ``m3p.planning.m3p``.
     """
 
     def __init__(self, world, planner="m3p", seed: int = 0, config: Config | None = None, *,

@@ -11,7 +11,6 @@ keeps a bounded history); and any exception. One seed in, the same run.
 
 from __future__ import annotations
 
-import resource
 import time
 import traceback
 
@@ -22,10 +21,7 @@ from .config import Config
 from .planning.registry import make_planner
 from .sim.env import SimEnv
 from .sim.metrics import is_correct
-
-
-def _peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+from .sim.runner import peak_rss_mb
 
 
 class _Kidnappings:
@@ -93,7 +89,7 @@ def soak(world, hours: float = 8.0, kidnap_every_s: float = 600.0, seed: int = 0
             elif cmd is None:
                 driving, cmd = None, agent.decide()
             if env.t >= next_hour:
-                peaks.append(round(_peak_rss_mb(), 1))
+                peaks.append(peak_rss_mb())
                 next_hour += 3600.0
                 if progress:
                     progress(f"hour {len(peaks)}: {len(fates.rows)} kidnappings, peak RSS {peaks[-1]:.0f} MB")
@@ -108,7 +104,8 @@ def soak(world, hours: float = 8.0, kidnap_every_s: float = 600.0, seed: int = 0
             "certified": sum(r["certified_s"] is not None for r in rows),
             "certified_wrong": sum(r["certified_correct"] is False for r in rows),
             "peak_rss_mb_by_hour": peaks,
-            "rss_growth_after_hour_1_mb": round(peaks[-1] - peaks[0], 1) if len(peaks) > 1 else None,
+            "rss_growth_after_hour_1_mb": (round(peaks[-1] - peaks[0], 1)
+                                           if len(peaks) > 1 and peaks[0] is not None else None),
             "events_kept": len(agent.events), "decisions_kept": len(agent.decisions), "replans": agent.replans,
             "exception": error, "per_kidnapping": rows}
 

@@ -48,6 +48,7 @@ class LookAlikes:
         shifts = CLOUD_SHIFT * np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]])
         offsets = np.concatenate([turns, shifts])
         M, K = len(belief), len(offsets)
+        self.n_places = M
         self.place = np.repeat(np.arange(M), K)  # each member's place
         self.means = (belief.means[:, None, :] + offsets[None]).reshape(-1, 3)
         self.covs = np.repeat(belief.covs, K, axis=0)
@@ -58,11 +59,11 @@ class LookAlikes:
         self.item_nats = math.log((1.0 - p_nominal) / p_nominal)
 
     def __len__(self):
-        return int(self.place.max()) + 1 if len(self.place) else 0
+        return self.n_places
 
     def step(self, tracker, u, dt: float, substeps: int, det):
         """Move every look-alike by control u for ``substeps`` sub-steps of ``dt`` s and update it
-        with the scan ``det``, as the agent's belief is; keep each one's log-likelihood."""
+        with the scan ``det``, as the agent's belief is; keep what each could not explain of it."""
         M = len(self.means)
         if M == 0:
             return
@@ -91,21 +92,22 @@ class LookAlikes:
             return -math.inf
         if here.all():
             return math.inf
-        items = self._place_items()
+        _, items = self._best_members()
         return float(self.item_nats * (items[~here].min() - items[here].min()))
 
-    def _place_items(self) -> np.ndarray:
-        """(places,) the unexplained items of each place's best member over the recent scans."""
+    def _best_members(self):
+        """(places,) each place's member with the fewest unexplained items over the recent scans,
+        and (places,) those items."""
         total = self.unexplained[:min(self.scans, WINDOW)].sum(axis=0)
-        best = np.full(self.place.max() + 1, np.inf)
-        np.minimum.at(best, self.place, total)
-        return best
+        order = np.lexsort((total, self.place))  # by place, fewest items first
+        first = order[np.searchsorted(self.place[order], np.arange(self.n_places))]
+        return first, total[first]
 
     def _here(self, mean, cov) -> np.ndarray:
         """(places,) whether a member of each place is at the pose ``mean``."""
         d = pose_residual(self.means, mean)
         d2 = np.einsum("na,nab,nb->n", d, np.linalg.inv(self.covs + cov), d)
-        here = np.zeros(self.place.max() + 1, dtype=bool)
+        here = np.zeros(self.n_places, dtype=bool)
         here[self.place[d2 < SAME_PLACE_D2]] = True
         return here
 
@@ -114,9 +116,5 @@ class LookAlikes:
         places the certificate tests."""
         if len(self.means) == 0:
             return np.zeros((0, 3))
-        total = self.unexplained[:min(self.scans, WINDOW)].sum(axis=0)
-        out = []
-        for p in np.flatnonzero(~self._here(mean, cov)):
-            k = np.flatnonzero(self.place == p)
-            out.append(self.means[k[np.argmin(total[k])]])
-        return np.array(out).reshape(-1, 3)
+        first, _ = self._best_members()
+        return self.means[first[~self._here(mean, cov)]]

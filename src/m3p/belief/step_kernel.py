@@ -295,7 +295,11 @@ def _assign(pf, gated, d2):
     candidates where each pair and each detection has at most one, else its optimal one-to-one
     assignment (the most matches, then the least summed d2)."""
     n, D = gated.shape
-    k_idx, d_idx = np.empty(n * D, dtype=np.int64), np.empty(n * D, dtype=np.int64)
+    cnt = 0  # the matches are at most the gated candidates (a dense prior's n * D is tens of MB)
+    for k in range(n):
+        for d in range(D):
+            cnt += gated[k, d]
+    k_idx, d_idx = np.empty(cnt, dtype=np.int64), np.empty(cnt, dtype=np.int64)
     j, s = 0, 0
     while s < n:
         e = s + 1

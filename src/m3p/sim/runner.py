@@ -211,7 +211,7 @@ class _Recorder:
             "path_length_m": round(self.path_length, 6),
             "replans": len(decisions), "collisions": int(self.collisions),
             "planning_wall_s": round(sum(d.wall_s for d in decisions), 6),
-            "wall_s": round(wall_s, 6), "sim_time_s": round(env.t, 6), "peak_rss_mb": _peak_rss_mb(),
+            "wall_s": round(wall_s, 6), "sim_time_s": round(env.t, 6), "peak_rss_mb": peak_rss_mb(),
             "p_miss": opt.p_miss, "false_positive_rate": opt.false_positive_rate, "noise_scale": opt.noise_scale,
             "kidnap_at": opt.kidnap_at,
             "kidnap_to": None if env.kidnap_to is None else [round(float(v), 6) for v in env.kidnap_to],
@@ -246,7 +246,7 @@ def _tested(agent, best) -> int:
     return len(agent.lookalikes.elsewhere(np.array([best.x, best.y, best.theta]), best.cov))
 
 
-def _peak_rss_mb():
+def peak_rss_mb():
     """The process's peak resident memory so far (MB; None where the OS does not say)."""
     try:
         import resource
