@@ -14,9 +14,16 @@ The agent never sees the truth and keeps no clock but the ``dt``s it is given. I
 ``initializing`` (a dense prior over the free space, updated with the still robot's scans
 until the mode count settles, then turning in place while the modes are too many or too
 unsure; the agent asks for the turn through its commands), ``localizing`` (the planner drives),
-``localized`` (one mode holds ``TrackerConfig.localized_weight``; it commands a stop). The
-kidnap detector sends it back to ``initializing`` (:meth:`reset`) when no mode explains the
-scans any more.
+``localized`` (one mode holds ``TrackerConfig.localized_weight`` and its estimate is certified
+against every look-alike place of the map, m3p.belief.lookalikes; it commands a stop),
+``ambiguous`` (the map offers no view that tells the remaining hypotheses apart: it says so,
+stops and goes on tracking them all). The kidnap detector sends it back to ``initializing``
+(:meth:`reset`) when no mode explains the scans any more.
+
+What the planner plans on is :attr:`hypotheses`: the belief's modes and the look-alike places
+the recent scans have not told from its heaviest mode (a place pruned from the belief on
+residuals, which cannot tell look-alikes apart, stays a hypothesis at its log-odds until
+discriminating evidence counts against it).
 """
 
 from __future__ import annotations
@@ -34,15 +41,17 @@ from .belief import MultiHypothesisTracker
 from .belief.calibration import TemperCalibration
 from .belief.consistency import KidnapDetector
 from .belief.initial import dense_prior
-from .belief.lookalikes import CERTIFIED_NATS, LookAlikes
+from .belief.lookalikes import CERTIFIED_NATS, MAX_PLACES, LookAlikes
+from .belief.mixture import GaussianMixtureBelief
 from .config import Config
 from .models import Detections, LandmarkSensor, UnicycleModel
 from .planning.base import PlanningContext
 from .planning.policy import BumpRecovery
 from .planning.registry import make_planner
+from .planning.targets import views_tell_apart
 from .rng import make_streams
 
-INITIALIZING, LOCALIZING, LOCALIZED = "initializing", "localizing", "localized"
+INITIALIZING, LOCALIZING, LOCALIZED, AMBIGUOUS = "initializing", "localizing", "localized", "ambiguous"
 HISTORY = 1000  # events and decisions an agent keeps by default (the newest)
 
 log = logging.getLogger(__name__)
@@ -155,6 +164,9 @@ class LocalizationAgent:
         self._collision_plan = False  # the current plan was made because a collision was expected
         self._init = None
         self.lookalikes: LookAlikes | None = None  # the initialization's modes, tracked apart
+        self.hypotheses = None  # the belief and the open look-alike places (what is planned on)
+        self._judged = None  # the hypotheses' ids when the map was last asked whether views tell them apart
+        self._settled_at = None  # when the belief last settled on one mode not yet certified
         self._last_cmd = np.zeros(2)
         self.detector = KidnapDetector(self.config.detector)
         # the temper of this agent's scans and rollouts: the configuration's, or calibrated
@@ -167,8 +179,15 @@ class LocalizationAgent:
 
     @property
     def localized(self) -> bool:
-        """Whether one mode holds ``localized_weight`` of the belief (the phase ``localized``)."""
+        """Whether one mode holds ``localized_weight`` of the belief and its estimate is
+        certified against the map's look-alikes (the phase ``localized``)."""
         return self.phase == LOCALIZED
+
+    @property
+    def ambiguous(self) -> bool:
+        """Whether the map offers no view that tells the remaining hypotheses apart (the phase
+        ``ambiguous``: :attr:`modes` are the places it cannot tell apart)."""
+        return self.phase == AMBIGUOUS
 
     @property
     def estimate(self) -> Estimate | None:
@@ -184,13 +203,15 @@ class LocalizationAgent:
 
     @property
     def modes(self) -> list[Estimate]:
-        """Every mode, heaviest first (empty before the first step)."""
-        if self.belief is None:
+        """Every hypothesis, heaviest first: the belief's modes and the look-alike places not yet
+        told from its heaviest (empty before the first step)."""
+        b = self.hypotheses if self.hypotheses is not None else self.belief
+        if b is None:
             return []
-        return [self._estimate(k) for k in np.argsort(-self.belief.log_weights, kind="stable")]
+        return [self._estimate(k, b) for k in np.argsort(-b.log_weights, kind="stable")]
 
-    def _estimate(self, k) -> Estimate:
-        b = self.belief
+    def _estimate(self, k, b=None) -> Estimate:
+        b = self.belief if b is None else b
         m = b.means[k]
         return Estimate(float(m[0]), float(m[1]), float(m[2]), b.covs[k].copy(), float(np.exp(b.log_weights[k])),
                         int(b.ids[k]))
@@ -312,6 +333,7 @@ class LocalizationAgent:
             self._event("init_start", prior_modes=len(self.belief))
         s = self._init
         self.belief, _ = self._advance(u, dt, det, temper=ic.likelihood_temper)
+        self._watch_places(u, dt, det)
         s.seen += len(det)
         if s.settled:
             s.turn += 1
@@ -325,11 +347,23 @@ class LocalizationAgent:
         if self._unsure() and s.turn < ic.max_turn_steps:
             return Command(0.0, 0.5 * self.world.motion.max_turn_rate)
         b = self.belief
-        self.lookalikes = LookAlikes(b, self.config.detector.p_nominal)
+        if self.lookalikes is None:
+            self.lookalikes = LookAlikes(b, self.config.detector.p_nominal)
+        self.hypotheses = b
         self._event("init", modes=len(b), means=b.means, weights=b.weights, ids=b.ids, prior_modes=s.prior_modes,
                     updates=s.updates, history=s.history, turn_steps=s.turn)
         self._set_phase()
         return None
+
+    def _watch_places(self, u, dt, det):
+        """The look-alike places are the modes of the first belief small enough to track them all
+        (the initialization's turn can prune the truth on residuals): from then on they see
+        every scan."""
+        if self.lookalikes is not None:
+            n, h = self._substeps(dt)
+            self.lookalikes.step(self.tracker, u, h, n, det)
+        elif len(self.belief) <= MAX_PLACES:
+            self.lookalikes = LookAlikes(self.belief, self.config.detector.p_nominal)
 
     def _unsure(self) -> bool:
         ic, b = self.config.init, self.belief
@@ -339,7 +373,12 @@ class LocalizationAgent:
 
     def _set_phase(self):
         was = self.phase
-        self.phase = LOCALIZED if self.belief.is_localized(self.config.tracker.localized_weight) else LOCALIZING
+        if self.belief.is_localized(self.config.tracker.localized_weight) and self._certified():
+            self.phase = LOCALIZED
+        elif was == AMBIGUOUS and self._judged == _id_set(self.hypotheses):
+            self.phase = AMBIGUOUS  # the same hypotheses: the map still cannot tell them apart
+        else:
+            self.phase = LOCALIZING
         if self.phase != was and was != INITIALIZING:
             self.policy = None  # the planner changes (localization <-> errands): start afresh
         if self.phase == LOCALIZED and was != LOCALIZED:
@@ -364,6 +403,8 @@ class LocalizationAgent:
         if self.lookalikes is not None:  # (None for a belief given to the agent, not initialized by it)
             n, h = self._substeps(dt)
             self.lookalikes.step(self.tracker, u, h, n, det)
+            self._refute()
+        self.hypotheses = self._open_hypotheses()
         if self._calibration is not None:
             self._calibration.update(info)
         if info.pruned:
@@ -382,6 +423,74 @@ class LocalizationAgent:
         self._set_phase()
         return True
 
+    def _holding(self) -> bool:
+        """Whether to stand still while the recent scans certify an estimate the belief has
+        settled on: the view that told its modes apart is the one that tells the look-alikes
+        apart, for three times the scans a certificate needs at one item a scan."""
+        if self.phase == LOCALIZED or not self.belief.is_localized(self.config.tracker.localized_weight):
+            self._settled_at = None
+            return False
+        if self._settled_at is None:
+            self._settled_at = self.t
+        scans = 3 * math.ceil(CERTIFIED_NATS / self.lookalikes.item_nats) if self.lookalikes is not None else 0
+        return self.t - self._settled_at < scans * self.motion.dt - 1e-9
+
+    def _certified(self) -> bool:
+        """Whether the heaviest mode's certificate holds (always, for a belief the agent did not
+        initialize: there are no look-alikes to test it against)."""
+        if self.lookalikes is None:
+            return True
+        k = self.belief.best()
+        return self.lookalikes.margin(self.belief.means[k], self.belief.covs[k]) >= CERTIFIED_NATS
+
+    def _refute(self):
+        """Where a look-alike place explains the recent scans decisively better than the heaviest
+        mode's (the belief pruned the truth on residuals), the places become the belief."""
+        b = self.belief
+        if len(b) == 0:
+            return
+        k = b.best()
+        margin = self.lookalikes.margin(b.means[k], b.covs[k])
+        if margin <= -CERTIFIED_NATS:
+            self.belief = self.lookalikes.as_belief()
+            self.policy = None
+            log.warning("t=%.1f s a look-alike place explains the scans better than the estimate by %.1f nats: "
+                        "its places are the belief again", self.t, -margin)
+            self._event("refuted", margin=margin, modes=len(self.belief))
+
+    def _open_hypotheses(self):
+        """The belief with the look-alike places not yet told from its heaviest mode, each at its
+        log-odds against it."""
+        b = self.belief
+        if self.lookalikes is None or len(b) == 0:
+            return b
+        means, covs, odds, ids = self.lookalikes.open_places(b)
+        if len(ids) == 0:
+            return b
+        lw = b.log_weights[b.best()] - odds
+        return GaussianMixtureBelief(np.concatenate([b.means, means]), np.concatenate([b.covs, covs]),
+                                     np.concatenate([b.log_weights, lw]), np.concatenate([b.beta, np.zeros(len(ids))]),
+                                     np.concatenate([b.ids, ids]), b.misses)
+
+    def _judge(self) -> bool:
+        """Whether the map offers no view that tells the hypotheses apart (asked again whenever
+        they change): the phase becomes ``ambiguous``, or leaves it."""
+        h = self.hypotheses if self.hypotheses is not None else self.belief
+        ids = _id_set(h)
+        if ids == self._judged:
+            return self.phase == AMBIGUOUS
+        self._judged = ids
+        ctx = self.context
+        stuck = len(h) >= 2 and not views_tell_apart(h, ctx.graph, self.world, self.sensor, ctx.cfg.neighbourhood_radius)
+        if stuck and self.phase != AMBIGUOUS:
+            places = [tuple(round(float(v), 3) for v in m) for m in h.means[np.argsort(-h.log_weights, kind="stable")]]
+            log.warning("t=%.1f s no view of the map tells the %d hypotheses apart: ambiguous between %s", self.t,
+                        len(h), places)
+            self._event("ambiguous", modes=len(h), means=h.means, ids=h.ids)
+            self.policy = None
+        self.phase = AMBIGUOUS if stuck else LOCALIZING
+        return stuck
+
     @property
     def temper(self) -> float:
         """The exponent on the next scan's likelihood (and the planner's rollouts')."""
@@ -393,10 +502,14 @@ class LocalizationAgent:
         ``while_localized`` planner's command."""
         if self.phase == INITIALIZING:
             raise RuntimeError("decide() while initializing: the initialization's command comes from observe()")
+        if self.phase != LOCALIZED and self._judge():
+            return Command(0.0, 0.0)  # ambiguous: no motion can tell the hypotheses apart
+        if self._holding():
+            return Command(0.0, 0.0)
         if self.phase == LOCALIZED and self._errands is None:
             return Command(0.0, 0.0)
         planner, rng = (self._errands, self._errand_rng) if self.phase == LOCALIZED else (self.planner, self._rng)
-        b = self.belief
+        b = self.belief if self.phase == LOCALIZED or self.hypotheses is None else self.hypotheses
         reason = planner.needs_replan(self.policy, b, self._ids_at_plan, check_collision=not self._collision_plan,
                                       planned_ids=self._planned_ids)
         if reason:
@@ -423,3 +536,7 @@ class LocalizationAgent:
         u = self.motion.clip_controls(self.policy.control(b))
         self._last_cmd = u
         return Command(float(u[0]), float(u[1]))
+
+
+def _id_set(belief) -> frozenset:
+    return frozenset(int(i) for i in belief.ids)

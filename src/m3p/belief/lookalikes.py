@@ -27,6 +27,7 @@ import numpy as np
 
 from ..geometry import pose_residual
 from .misses import MissLedger
+from .mixture import GaussianMixtureBelief
 
 WINDOW = 100  # scans (10 s at the models' 10 Hz): the evidence the certificate weighs
 CERTIFIED_NATS = math.log(100.0)  # the winner 100 times likelier than each look-alike
@@ -57,6 +58,8 @@ class LookAlikes:
         self.unexplained = np.zeros((WINDOW, M * K))  # (scan slot, member) items it could not explain
         self.scans = 0
         self.item_nats = math.log((1.0 - p_nominal) / p_nominal)
+        # a place's mode id, where it joins a belief: above every id of the initialization's belief
+        self.id_base = int(belief.ids.max()) + 1 if len(belief) else 0
 
     def __len__(self):
         return self.n_places
@@ -94,6 +97,53 @@ class LookAlikes:
             return math.inf
         _, items = self._best_members()
         return float(self.item_nats * (items[~here].min() - items[here].min()))
+
+    def open_places(self, belief):
+        """The places that no mode of ``belief`` stands at and that the recent scans have not told
+        from its heaviest mode's place (log-odds below ``CERTIFIED_NATS``), as modes of a belief:
+        (K, 3) poses, (K, 3, 3) covariances, (K,) log-odds against the heaviest mode (nats) and
+        (K,) their ids (``id_base`` + place)."""
+        none = (np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0), np.zeros(0, dtype=np.int64))
+        if len(self.means) == 0 or len(belief) == 0:
+            return none
+        first, items = self._best_members()
+        k = belief.best()
+        here = self._here(belief.means[k], belief.covs[k])
+        ref = items[here].min() if here.any() else items.min()
+        odds = self.item_nats * (items - ref)
+        cand = np.flatnonzero(~here & (odds < CERTIFIED_NATS) & ~np.isin(self.id_base + np.arange(self.n_places),
+                                                                         belief.ids))
+        keep = cand[~self._near_any(cand, belief.means, belief.covs)]
+        keep = keep[self._distinct(first[keep], odds[keep])]
+        m = first[keep]
+        return self.means[m], self.covs[m], odds[keep], self.id_base + keep
+
+    def _distinct(self, members, odds) -> np.ndarray:
+        """(K,) indices of ``members`` at distinct poses: of two at one place the likelier
+        (fewer items; the lower index on a tie) stays."""
+        order = np.argsort(odds, kind="stable")
+        mu, P = self.means[members[order]], self.covs[members[order]]
+        d = pose_residual(mu[:, None], mu[None])
+        d2 = np.einsum("ija,ijab,ijb->ij", d, np.linalg.inv(P[:, None] + P[None]), d)
+        kept = []
+        for a in range(len(order)):  # (a handful of open places)
+            if not any(d2[a, b] < SAME_PLACE_D2 for b in kept):
+                kept.append(a)
+        return np.sort(order[kept])
+
+    def as_belief(self) -> GaussianMixtureBelief:
+        """Every place as a mode (its best member), weighted by the recent scans' unexplained items:
+        the belief to hold when they refute the heaviest mode."""
+        first, items = self._best_members()
+        return GaussianMixtureBelief(self.means[first], self.covs[first], -self.item_nats * items, self.beta[first],
+                                     self.id_base + np.arange(self.n_places))
+
+    def _near_any(self, places, means, covs) -> np.ndarray:
+        """(len(places),) whether a member of each of ``places`` is at one of the poses ``means`` (M, 3)."""
+        members = np.flatnonzero(np.isin(self.place, places))
+        d = pose_residual(self.means[members, None, :], means[None, :, :])  # (members, M, 3)
+        d2 = np.einsum("nma,nmab,nmb->nm", d, np.linalg.inv(self.covs[members, None] + covs[None]), d)
+        return np.isin(places, self.place[members[(d2 < SAME_PLACE_D2).any(axis=1)]])
 
     def _best_members(self):
         """(places,) each place's member with the fewest unexplained items over the recent scans,

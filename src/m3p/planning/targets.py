@@ -81,3 +81,14 @@ def _shortlist(graph, cand, C, i, mu, shortlist):
     near_blind = np.flatnonzero(blind)[np.argsort(dist[blind], kind="stable")][:shortlist // 3]
     order = np.concatenate([seeing, near_blind])
     return cand[order], alg2[order], dist[order]
+
+
+def views_tell_apart(belief, graph, world, sensor, radius: float) -> bool:
+    """Whether some node of the uniqueness graph is expected to tell some mode of ``belief``
+    apart from another (the targets' confusion below the other modes' weight): False where the
+    map offers no view that could (two identical closed rooms, a floor's symmetry)."""
+    if len(belief) < 2:
+        return False
+    w = belief.weights
+    targets = select_targets(belief, graph, world, sensor, radius, per_mode=1)
+    return any(t.confusion < float(w.sum() - w[i]) - 1e-12 for i, tl in enumerate(targets) for t in tl)
