@@ -481,7 +481,8 @@ class LocalizationAgent:
             return self.phase == AMBIGUOUS
         self._judged = ids
         ctx = self.context
-        stuck = len(h) >= 2 and not views_tell_apart(h, ctx.graph, self.world, self.sensor, ctx.cfg.neighbourhood_radius)
+        stuck = len(h) >= 2 and not views_tell_apart(h, ctx.graph, self.world, self.sensor, ctx.cfg.neighbourhood_radius,
+                                                     ctx.grid)
         if stuck and self.phase != AMBIGUOUS:
             places = [tuple(round(float(v), 3) for v in m) for m in h.means[np.argsort(-h.log_weights, kind="stable")]]
             log.warning("t=%.1f s no view of the map tells the %d hypotheses apart: ambiguous between %s", self.t,

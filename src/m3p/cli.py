@@ -118,6 +118,9 @@ def _writable_file(path: Path, suffixes, option: str = "--out") -> Path:
 def verdict(s: dict) -> str:
     """One line: how the episode ended."""
     tail = f"{s['replans']} replans, {s['collisions']} collisions"
+    if not s["localized"] and s.get("ambiguous"):
+        places = "; ".join(f"({x:.2f}, {y:.2f}, {t:.2f})" for x, y, t in s["ambiguous_places"])
+        return f"ambiguous at {s['sim_time_s']:.1f} s: no view of the map tells apart {places}; {tail}"
     if not s["localized"]:
         return f"not localized in {s['sim_time_s']:.1f} s, {tail}"
     err = s["final_error_m"]

@@ -68,7 +68,7 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     B = C * M
     cand_of = np.repeat(np.arange(C), M)  # rollout b = (candidate c, truth j)
     own = np.asarray(cand_modes)[cand_of]
-    st = _Shared(belief, tracker, M, share, temper)
+    st = _Shared(belief, tracker, world, M, share, temper)
     slot = np.tile(np.arange(M), C)  # the shared mixture each rollout is in: one per truth at first
     alive = np.ones((B, M), dtype=bool)
     log_w = np.broadcast_to(belief.log_weights, (B, M)).copy()
@@ -101,7 +101,7 @@ class _Shared:
     so far: means (S, M, 3), covs, log_w, beta, alive, the truth's pose (S, 3) and the accounts
     of negative information (over flat modes s * M + m)."""
 
-    def __init__(self, belief, tracker, M, share=True, temper=None):
+    def __init__(self, belief, tracker, world, M, share=True, temper=None):
         self.M, self.share, self.temper = M, share, temper
         self.means, self.covs = belief.means[None].repeat(M, 0), belief.covs[None].repeat(M, 0)
         self.log_w = np.broadcast_to(belief.log_weights, (M, M)).copy()
@@ -110,6 +110,14 @@ class _Shared:
         self.truth = belief.means.copy()  # mixture j's truth is mode j
         self.misses = tracker.batch_misses(belief, M)
         self.L = tracker.n_landmarks
+        # mixture j's truth collides where it comes nearer a wall than the robot's radius and two
+        # standard deviations of mode j's position (the pose it stands for is that uncertain);
+        # starting nearer, than the radius; starting in contact, than it started (it moves clear
+        # or further in)
+        self.root = np.arange(M)
+        sd = np.sqrt(np.linalg.eigvalsh(belief.covs[:, :2, :2])[:, -1])
+        wide, start = world.robot_radius + 2.0 * sd, world.clearance(self.truth)
+        self.need = np.where(start >= wide, wide, np.minimum(world.robot_radius, start)) - 1e-9
 
     def step(self, slots, u, tracker, sensor, world):
         """One step of the rollouts in mixtures ``slots`` (A,) with controls u (A, 2): the
@@ -121,12 +129,14 @@ class _Shared:
             rep = inv = np.arange(len(slots))
         src, ug = slots[rep], u[rep]
         truth = tracker.motion.f(self.truth[src], ug)
-        hit = world.in_collision(truth)
+        root = self.root[src]
+        hit = world.clearance(truth) < self.need[root]
         ids, z = sensor.observe_batch(truth)
         sub = None if self.misses is None else self.misses.take(src, self.M, self.L)
         m, P, lw, bt, al, aux = tracker.step_batch(self.means[src], self.covs[src], self.log_w[src], self.beta[src],
                                                    self.alive[src], ug, ids, z, misses=sub, temper=self.temper)
         self.means, self.covs, self.log_w, self.beta, self.alive, self.truth = m, P, lw, bt, al, truth
+        self.root = root
         if self.misses is not None:
             self.misses = aux["misses"]
         return inv, hit[inv], al[inv]

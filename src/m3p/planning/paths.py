@@ -44,6 +44,23 @@ class FreeGrid:
         self.nx, self.ny = mask.shape
         self._flat = None  # pure-Python lookups for OMPL's callback, built on first use
 
+    def components(self, xy) -> np.ndarray:
+        """(N,) the connected region of the free grid (8-connected; a label from 1) of each point
+        (N, >=2), or of the free cell nearest it: points in different regions cannot reach
+        each other. Computed on first use."""
+        if getattr(self, "_regions", None) is None:
+            from scipy import ndimage
+
+            labels, _ = ndimage.label(self.mask, structure=np.ones((3, 3)))
+            if labels.any():
+                _, near = ndimage.distance_transform_edt(labels == 0, return_indices=True)
+                labels = labels[tuple(near)]
+            self._regions = labels
+        xy = np.asarray(xy, dtype=float)
+        ix = np.clip(((xy[:, 0] - self.origin[0]) / self.res).astype(np.int64), 0, self.nx - 1)
+        iy = np.clip(((xy[:, 1] - self.origin[1]) / self.res).astype(np.int64), 0, self.ny - 1)
+        return self._regions[ix, iy]
+
     def is_free(self, x: float, y: float) -> bool:
         ix = int((x - self.origin[0]) / self.res)
         iy = int((y - self.origin[1]) / self.res)

@@ -33,8 +33,11 @@ class Target:
     radius: float  # R used
 
 
-def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 1, shortlist: int = 300):
-    """Targets for every mode of the belief: a list (per mode) of up to ``per_mode`` Targets."""
+def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 1, shortlist: int = 300,
+                   regions=None):
+    """Targets for every mode of the belief: a list (per mode) of up to ``per_mode`` Targets.
+    ``regions``: (graph nodes' (N,), modes' (M,)) connected free regions, where a mode's targets
+    must lie in its own (:meth:`m3p.planning.paths.FreeGrid.components`)."""
     M = len(belief)
     w = belief.weights
     diag = float(np.hypot(world.bounds[2] - world.bounds[0], world.bounds[3] - world.bounds[1]))
@@ -45,6 +48,8 @@ def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 
     R = radius
     while pending:
         hoods = [graph.neighbourhood(belief.means[l], R) for l in range(M)]
+        if regions is not None:
+            hoods = [h[regions[0][h] == regions[1][l]] for l, h in enumerate(hoods)]
         rows = np.concatenate([np.full(len(h), l) for l, h in enumerate(hoods)])
         C = sp.csr_matrix((np.ones(len(rows)), (rows, np.concatenate(hoods))), shape=(M, len(graph.nodes)))
         still = [i for i in pending if len(hoods[i]) == 0]
@@ -83,12 +88,14 @@ def _shortlist(graph, cand, C, i, mu, shortlist):
     return cand[order], alg2[order], dist[order]
 
 
-def views_tell_apart(belief, graph, world, sensor, radius: float) -> bool:
-    """Whether some node of the uniqueness graph is expected to tell some mode of ``belief``
-    apart from another (the targets' confusion below the other modes' weight): False where the
-    map offers no view that could (two identical closed rooms, a floor's symmetry)."""
+def views_tell_apart(belief, graph, world, sensor, radius: float, grid) -> bool:
+    """Whether some node of the uniqueness graph that a mode of ``belief`` can reach (on the free
+    ``grid``) is expected to tell it apart from another mode (the target's confusion below the
+    other modes' weight): False where the map offers no view that could (two identical closed
+    rooms, a floor's symmetry)."""
     if len(belief) < 2:
         return False
     w = belief.weights
-    targets = select_targets(belief, graph, world, sensor, radius, per_mode=1)
+    regions = (grid.components(graph.nodes), grid.components(belief.means))
+    targets = select_targets(belief, graph, world, sensor, radius, per_mode=1, regions=regions)
     return any(t.confusion < float(w.sum() - w[i]) - 1e-12 for i, tl in enumerate(targets) for t in tl)

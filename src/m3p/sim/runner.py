@@ -120,7 +120,10 @@ class _Recorder:
     def finished(self, kidnap_at) -> bool:
         # without a kidnapping the episode ends at localization; with one, at a localization
         # reached after it (a belief localized before it only misleads the robot)
+        # (an ambiguous agent has stopped: no motion can tell its hypotheses apart)
         k = self.env.kidnapped_at
+        if kidnap_at is None and self.agent.ambiguous:
+            return True
         return self.agent.localized and (kidnap_at is None or (k is not None and self.t_localized > k))
 
     def after_move(self, while_initializing: bool):
@@ -226,6 +229,10 @@ class _Recorder:
             "certified": bool(best is not None and best.certified),
             "margin": None if best is None or best.margin is None else _finite(best.margin),
             "lookalikes_tested": _tested(agent, best),
+            # no view of the map tells the remaining hypotheses apart: the places it holds
+            "ambiguous": bool(agent.ambiguous),
+            "ambiguous_places": ([[round(e.x, 3), round(e.y, 3), round(e.theta, 3)] for e in agent.modes]
+                                 if agent.ambiguous else None),
             "software": software(),  # what made it: m3p's and the libraries' versions, the CPU
         }
         if opt.oracle:
