@@ -36,6 +36,17 @@ def _q(vals):
     return tuple(float(x) for x in np.percentile(v, [25, 50, 75]))
 
 
+def time_all(rs) -> dict | None:
+    """Mean, median and 90th percentile of the time to localize over every episode of ``rs``,
+    an episode that failed (not localized, wrong, a contact, an error) counted at its time
+    limit, so that no planner looks fast by failing its slow seeds."""
+    t = [r["time_to_localize_s"] if success(r) else r.get("max_time_s", r.get("sim_time_s", 0.0)) for r in rs]
+    t = np.asarray([x for x in t if x is not None], dtype=float)
+    if len(t) == 0:
+        return None
+    return {"mean": float(t.mean()), "median": float(np.median(t)), "p90": float(np.percentile(t, 90))}
+
+
 def success(r) -> bool:
     """An episode's success: localized correctly without a contact."""
     return bool(r.get("correct")) and r.get("collisions", 1) == 0 and "error" not in r
@@ -82,7 +93,7 @@ def summarize(records) -> dict:
                 "success_rate": len(ok) / len(rs) if rs else 0.0, "success_ci95": [lo, hi],
                 "wrong_mode": sum(1 for r in ran if r.get("localized") and not r.get("correct")),
                 "not_localized": sum(1 for r in ran if not r.get("localized")),
-                "time_to_localize_q": t, "oracle_ratio_q": ratio,
+                "time_to_localize_q": t, "oracle_ratio_q": ratio, "time_all": time_all(rs),
                 "path_length_q": _q(r.get("path_length_m") for r in ran),
                 "replans_q": _q(r.get("replans") for r in ran),
                 "collisions": int(sum(r.get("collisions", 0) for r in ran)),
@@ -107,6 +118,9 @@ def bench_json(stats) -> dict:
     return {"worlds": {w: {"planners": {p: {
         "episodes": s["episodes"], "success_rate": round(s["success_rate"], 4),
         "median_time_to_localize_s": s["time_to_localize_q"][1],
+        **{f"{k}_time_all_s": (None if s["time_all"] is None else round(s["time_all"][k], 3))
+           for k in ("mean", "median", "p90")},
+        "wrong_mode": s["wrong_mode"],
         "median_oracle_ratio": s["oracle_ratio_q"][1], "collisions": s["collisions"],
         "median_replan_wall_s": s["replan_wall_q"][1],
         "false_alarms_per_hour": _per_hour(s)} for p, s in byp.items()}} for w, byp in stats.items()}}
@@ -114,6 +128,10 @@ def bench_json(stats) -> dict:
 
 def _per_hour(s):
     return round(s["false_alarms"] / s["sim_hours"], 3) if s["sim_hours"] > 0 else None
+
+
+def _all(t) -> str:
+    return "n/a" if t is None else f"{t['mean']:.1f} / {t['median']:.1f} / {t['p90']:.1f}"
 
 
 def _fmt(q, unit="", nd=1):
@@ -245,14 +263,16 @@ def _report_lines(stats, records, command):
               "(0.2 m, 0.3 rad) with no collision. Median [quartiles]; times and oracle ratios over "
               "successful episodes; the oracle is initialization plus the shortest travel to a pose that "
               "tells the true hypothesis apart from every other (a lower bound). False alarms: the kidnap "
-              "detector firing while a mode still held the truth, per hour of simulated time.", ""]
+              "detector firing while a mode still held the truth, per hour of simulated time. All episodes: "
+              "the mean, median and 90th percentile of the time to localize over every episode, a failed "
+              "one counted at its time limit.", ""]
     lines += _made_with(records)
     for w, byp in stats.items():
         lines += [f"## {world_title(w)}", "",
                   "| planner | episodes | success (95% CI) | wrong mode | not localized | time to localize s "
                   "| ratio to oracle | path m | replans | collisions | planning s / replan "
-                  "| false alarms (per h) |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| false alarms (per h) | all episodes: mean / median / p90 s |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for p, s in ((p, byp[p]) for p in _order(byp)):
             lo, hi = s["success_ci95"]
             lines.append(
@@ -260,7 +280,7 @@ def _report_lines(stats, records, command):
                 f"| {s['wrong_mode']} | {s['not_localized']} | {_fmt(s['time_to_localize_q'])} "
                 f"| {_fmt(s['oracle_ratio_q'])} | {_fmt(s['path_length_q'], nd=2)} | {_fmt(s['replans_q'], nd=0)} "
                 f"| {s['collisions']} in {s['episodes_with_collision']} ep. | {_fmt(s['replan_wall_q'], nd=3)} "
-                f"| {s['false_alarms']} ({_per_hour(s) if s['sim_hours'] else 'n/a'}) |")
+                f"| {s['false_alarms']} ({_per_hour(s) if s['sim_hours'] else 'n/a'}) | {_all(s['time_all'])} |")
             if s["errors"]:
                 lines[-1] += f" ({s['errors']} errors)"
         lines.append("")
