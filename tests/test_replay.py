@@ -53,6 +53,8 @@ def test_the_demo_replay_plays_in_headless_chromium(maze, tmp_path):
         time.sleep(0.3)
         end = driver.find_element(By.ID, "time").text
         driver.save_screenshot(str(tmp_path / "replay_end.png"))
+        if os.environ.get("M3P_KEEP_SCREENSHOTS"):
+            shutil.copy(tmp_path / "replay_end.png", os.environ["M3P_KEEP_SCREENSHOTS"])
         driver.find_element(By.ID, "play").click()  # plays from the start again
         time.sleep(0.6)
         playing = driver.find_element(By.ID, "time").text
@@ -62,3 +64,8 @@ def test_the_demo_replay_plays_in_headless_chromium(maze, tmp_path):
     assert start.startswith("t = 0.1 s") and end.startswith(f"t = {ep.summary['sim_time_s']:.1f} s"), (start, end)
     assert playing != end and not playing.startswith("t = 0.1 s "), playing
     assert errors == []
+    from m3p.viz.replay import replay_data
+
+    tested = replay_data(out)["certificates"]  # the look-alikes drawn from the localization on
+    assert ep.summary["certified"] and len(tested) == 1
+    assert len(tested[0]["tested"]) == ep.summary["lookalikes_tested"] >= 1

@@ -384,8 +384,11 @@ class LocalizationAgent:
         if self.phase == LOCALIZED and was != LOCALIZED:
             k = self.belief.best()
             log.info("t=%.1f s localized at (%.3f, %.3f, %.3f)", self.t, *self.belief.means[k])
+            la = {} if self.lookalikes is None else {
+                "lookalikes": self.lookalikes.elsewhere(self.belief.means[k], self.belief.covs[k]),
+                "margin": round(float(self.lookalikes.margin(self.belief.means[k], self.belief.covs[k])), 3)}
             self._event("localized", mode=int(self.belief.ids[k]), pose=self.belief.means[k],
-                        weight=float(self.belief.weights[k]))
+                        weight=float(self.belief.weights[k]), **la)
 
     def _track(self, det, u, dt, bumped) -> bool:
         """Bump, predict and update; prune and merge; watch for a kidnapping. False when the

@@ -47,6 +47,11 @@ def _steps(arrays):
     return out
 
 
+def _nats(m) -> str:
+    """A margin as the page prints it (JSON has no infinity)."""
+    return "n/a" if m is None else (f"{m:.1f} nats" if np.isfinite(m) else ("inf" if m > 0 else "-inf"))
+
+
 def _replans(events, steps):
     out = []
     for e in events:
@@ -98,6 +103,10 @@ def replay_data(run_dir: Path) -> dict:
         "steps": steps, "replans": _replans(events, steps), "events": marks,
         "true_weight": _true_mode_weight(steps), "max_modes_drawn": MAX_MODES_DRAWN,
         "prior_modes": next((e.get("prior_modes") for e in events if e["type"] == "init"), None),
+        # the look-alike places each localization's certificate was tested against (grey circles)
+        "certificates": [{"t": e["t"], "tested": _r(np.asarray(e["lookalikes"], dtype=float).reshape(-1, 3), 3),
+                          "margin": _nats(e.get("margin"))} for e in events
+                         if e["type"] == "localized" and "lookalikes" in e],
     }
 
 
