@@ -1,5 +1,5 @@
 """Saying "I cannot tell" when that is the truth, and never settling on a look-alike that the
-scans have not told apart (m3p.agent's hypotheses, phase "ambiguous", refutation)."""
+scans have not told apart (m3p.agent's hypotheses and its phase "ambiguous")."""
 
 import numpy as np
 import pytest
@@ -90,12 +90,29 @@ def test_a_look_alike_the_scans_have_not_told_apart_stays_a_hypothesis():
     assert {round(e.x) for e in agent.modes} == {1, 6}
 
 
-def test_a_unique_marker_removes_the_twin_and_refutes_a_belief_that_held_it():
+def test_a_belief_that_holds_only_the_wrong_twin_is_never_certified():
     world = _open_twins()
     agent, truth = _agent_holding(world, held=np.array([6.2, 1.2, 0.0]))  # the belief holds the wrong twin
-    x = _scans(agent, truth, 110, 0.3)  # a half turn: marker 40 comes into view
-    x = _scans(agent, x, 20, 0.0)
-    assert any(ev["type"] == "refuted" for ev in agent.events) or any(ev["type"] == "reset" for ev in agent.events)
-    best = agent.estimate
-    assert np.hypot(best.x - x[0], best.y - x[1]) < 0.2
-    assert all(abs(e.x - x[0]) < 1.0 for e in agent.modes)  # the twin is gone from the hypotheses
+    rng, x, localized = np.random.default_rng(1), truth.copy(), []
+    for k in range(200):  # a half turn brings marker 40, which only the true room has, into view
+        u = np.array([0.0, 0.3 if k < 110 else 0.0])
+        x = agent.motion.f(x, u)
+        agent.observe(agent.sensor.sample(x, rng=rng), odometry=(0.0, u[1], agent.motion.dt), commanded=u)
+        localized.append(agent.localized)
+        if agent.phase == "initializing":
+            break  # the kidnap detector found the belief explains the scans no more
+    assert not any(localized)
+    assert agent.phase == "initializing" or any(abs(e.x - x[0]) < 0.3 for e in agent.modes)
+
+
+def test_maze_kidnappings_end_correct_or_not_localized_never_wrong(tmp_path):
+    # 30 consecutive seeds (none chosen): the certificate holds the answer back until the
+    # telling evidence is in, so no episode ends localized in the wrong place; 2 of 30 may fail
+    # otherwise (a contact, or not localized within the time limit)
+    from m3p.bench import run_bench
+
+    recs = run_bench(["maze"], ["m3p"], list(range(300, 330)), tmp_path, workers=2, progress=False)
+    wrong = [r["seed"] for r in recs if r["localized"] and not r["correct"]]
+    ok = [r for r in recs if r["correct"] and r["collisions"] == 0]
+    assert wrong == [], f"localized wrongly: seeds {wrong}; replay: m3p run maze --seed N"
+    assert len(ok) >= 28 and all(r["certified"] for r in recs if r["localized"])

@@ -41,7 +41,7 @@ from .belief import MultiHypothesisTracker
 from .belief.calibration import TemperCalibration
 from .belief.consistency import KidnapDetector
 from .belief.initial import dense_prior
-from .belief.lookalikes import CERTIFIED_NATS, MAX_PLACES, LookAlikes
+from .belief.lookalikes import CERTIFIED_NATS, MAX_PLACES, LookAlikes, distinct_places
 from .belief.mixture import GaussianMixtureBelief
 from .config import Config
 from .models import Detections, LandmarkSensor, UnicycleModel
@@ -204,10 +204,12 @@ class LocalizationAgent:
     @property
     def modes(self) -> list[Estimate]:
         """Every hypothesis, heaviest first: the belief's modes and the look-alike places not yet
-        told from its heaviest (empty before the first step)."""
+        told from its heaviest (empty before the first step); while ambiguous, one a place."""
         b = self.hypotheses if self.hypotheses is not None else self.belief
         if b is None:
             return []
+        if self.phase == AMBIGUOUS:
+            b = b.subset(distinct_places(b.means, b.covs, -b.log_weights))
         return [self._estimate(k, b) for k in np.argsort(-b.log_weights, kind="stable")]
 
     def _estimate(self, k, b=None) -> Estimate:
@@ -406,7 +408,6 @@ class LocalizationAgent:
         if self.lookalikes is not None:  # (None for a belief given to the agent, not initialized by it)
             n, h = self._substeps(dt)
             self.lookalikes.step(self.tracker, u, h, n, det)
-            self._refute()
         self.hypotheses = self._open_hypotheses()
         if self._calibration is not None:
             self._calibration.update(info)
@@ -446,21 +447,6 @@ class LocalizationAgent:
         k = self.belief.best()
         return self.lookalikes.margin(self.belief.means[k], self.belief.covs[k]) >= CERTIFIED_NATS
 
-    def _refute(self):
-        """Where a look-alike place explains the recent scans decisively better than the heaviest
-        mode's (the belief pruned the truth on residuals), the places become the belief."""
-        b = self.belief
-        if len(b) == 0:
-            return
-        k = b.best()
-        margin = self.lookalikes.margin(b.means[k], b.covs[k])
-        if margin <= -CERTIFIED_NATS:
-            self.belief = self.lookalikes.as_belief()
-            self.policy = None
-            log.warning("t=%.1f s a look-alike place explains the scans better than the estimate by %.1f nats: "
-                        "its places are the belief again", self.t, -margin)
-            self._event("refuted", margin=margin, modes=len(self.belief))
-
     def _open_hypotheses(self):
         """The belief with the look-alike places not yet told from its heaviest mode, each at its
         log-odds against it."""
@@ -484,13 +470,14 @@ class LocalizationAgent:
             return self.phase == AMBIGUOUS
         self._judged = ids
         ctx = self.context
-        stuck = len(h) >= 2 and not views_tell_apart(h, ctx.graph, self.world, self.sensor, ctx.cfg.neighbourhood_radius,
-                                                     ctx.grid)
+        places = h.subset(distinct_places(h.means, h.covs, -h.log_weights))  # modes a few mm apart are one place
+        stuck = len(places) >= 2 and not views_tell_apart(places, ctx.graph, self.world, self.sensor,
+                                                          ctx.cfg.neighbourhood_radius, ctx.grid)
         if stuck and self.phase != AMBIGUOUS:
-            places = [tuple(round(float(v), 3) for v in m) for m in h.means[np.argsort(-h.log_weights, kind="stable")]]
-            log.warning("t=%.1f s no view of the map tells the %d hypotheses apart: ambiguous between %s", self.t,
-                        len(h), places)
-            self._event("ambiguous", modes=len(h), means=h.means, ids=h.ids)
+            where = [tuple(round(float(v), 3) for v in m) for m in places.means]
+            log.warning("t=%.1f s no view of the map tells the %d places apart: ambiguous between %s", self.t,
+                        len(places), where)
+            self._event("ambiguous", modes=len(places), means=places.means, ids=places.ids)
             self.policy = None
         self.phase = AMBIGUOUS if stuck else LOCALIZING
         return stuck

@@ -27,7 +27,6 @@ import numpy as np
 
 from ..geometry import pose_residual
 from .misses import MissLedger
-from .mixture import GaussianMixtureBelief
 
 WINDOW = 100  # scans (10 s at the models' 10 Hz): the evidence the certificate weighs
 CERTIFIED_NATS = math.log(100.0)  # the winner 100 times likelier than each look-alike
@@ -121,22 +120,7 @@ class LookAlikes:
     def _distinct(self, members, odds) -> np.ndarray:
         """(K,) indices of ``members`` at distinct poses: of two at one place the likelier
         (fewer items; the lower index on a tie) stays."""
-        order = np.argsort(odds, kind="stable")
-        mu, P = self.means[members[order]], self.covs[members[order]]
-        d = pose_residual(mu[:, None], mu[None])
-        d2 = np.einsum("ija,ijab,ijb->ij", d, np.linalg.inv(P[:, None] + P[None]), d)
-        kept = []
-        for a in range(len(order)):  # (a handful of open places)
-            if not any(d2[a, b] < SAME_PLACE_D2 for b in kept):
-                kept.append(a)
-        return np.sort(order[kept])
-
-    def as_belief(self) -> GaussianMixtureBelief:
-        """Every place as a mode (its best member), weighted by the recent scans' unexplained items:
-        the belief to hold when they refute the heaviest mode."""
-        first, items = self._best_members()
-        return GaussianMixtureBelief(self.means[first], self.covs[first], -self.item_nats * items, self.beta[first],
-                                     self.id_base + np.arange(self.n_places))
+        return distinct_places(self.means[members], self.covs[members], odds)
 
     def _near_any(self, places, means, covs) -> np.ndarray:
         """(len(places),) whether a member of each of ``places`` is at one of the poses ``means`` (M, 3)."""
@@ -168,3 +152,17 @@ class LookAlikes:
             return np.zeros((0, 3))
         first, _ = self._best_members()
         return self.means[first[~self._here(mean, cov)]]
+
+
+def distinct_places(means, covs, cost) -> np.ndarray:
+    """(K,) sorted indices of the poses ``means`` (N, 3) (covariances ``covs``) at distinct places:
+    of two within ``SAME_PLACE_D2`` the one of lower ``cost`` (the lower index on a tie) stays."""
+    order = np.argsort(cost, kind="stable")
+    mu, P = means[order], covs[order]
+    d = pose_residual(mu[:, None], mu[None])
+    d2 = np.einsum("ija,ijab,ijb->ij", d, np.linalg.inv(P[:, None] + P[None]), d)
+    kept = []
+    for a in range(len(order)):  # (a handful of places)
+        if not any(d2[a, b] < SAME_PLACE_D2 for b in kept):
+            kept.append(a)
+    return np.sort(order[kept])
