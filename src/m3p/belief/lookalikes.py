@@ -3,7 +3,8 @@
 A belief that has pruned down to one mode may have pruned the truth on evidence that says
 nothing about which room the robot is in: how well two look-alike places explain the same
 detections differs by a few nats of approximation error (a pose a few centimetres or degrees
-off), scan after scan. So the modes the initialization ended with, the places of the map that
+off), scan after scan. So the modes of the initialization's first belief small enough to track
+(``MAX_PLACES``; the agent takes them before its turn in place), the places of the map that
 the first scans could not tell apart, are kept apart from the belief: each is tracked on its own
 with the same scans and odometry (the tracker's step, a mixture of one mode each, never pruned
 or merged; from a small cloud of poses about it, since the initialization's mode may be off by
@@ -39,7 +40,8 @@ MAX_PLACES = 64  # the heaviest of the initialization's modes kept as places (a 
 
 
 class LookAlikes:
-    """The look-alike places of ``belief``'s modes (the initialization's), tracked from now on."""
+    """The look-alike places of ``belief``'s modes (the initialization's: its 64 heaviest at
+    most), tracked from now on."""
 
     def __init__(self, belief, p_nominal: float = 0.25):
         keep = np.argsort(-belief.log_weights, kind="stable")[:MAX_PLACES]
