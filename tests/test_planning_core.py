@@ -66,7 +66,8 @@ def _evaluate(ctx, belief, d, c_fail, time_weight, **kw):
 @pytest.mark.parametrize("weights", [(0.5, 0.5), (0.8, 0.2), (0.3, 0.7)])
 def test_scores_weigh_each_hypothesis_by_its_weight(ctx, weights):
     b = _belief(weights)
-    ev = _evaluate(ctx, b, 0.2, c_fail=0.0, time_weight=0.0)
+    # 0.1 m: the truth at B stops short of the wall by more than two of its mode's deviations
+    ev = _evaluate(ctx, b, 0.1, c_fail=0.0, time_weight=0.0)
     w = np.asarray(weights)
     assert ev.removed.shape == (1, 2)
     assert ev.gain[0] == pytest.approx(ev.removed[0] @ w)
@@ -74,7 +75,7 @@ def test_scores_weigh_each_hypothesis_by_its_weight(ctx, weights):
     assert ev.removed[0].tolist() == [1.0, 1.0]  # either way the unique landmark tells them apart
     assert ev.collision_prob[0] == 0.0
     # the time term: score falls by time_weight per expected second
-    ev_t = _evaluate(ctx, b, 0.2, c_fail=0.0, time_weight=0.5)
+    ev_t = _evaluate(ctx, b, 0.1, c_fail=0.0, time_weight=0.5)
     assert ev_t.score[0] == pytest.approx(ev.score[0] - 0.5 * ev.expected_time[0])
     assert ev.expected_time[0] > 0
 
