@@ -8,7 +8,6 @@ from m3p.agent import LocalizationAgent
 from m3p.belief import GaussianMixtureBelief
 from m3p.belief.lookalikes import LookAlikes
 from m3p.config import Config
-from m3p.planning.base import PlanningContext
 from m3p.sim import EpisodeOptions, run_episode
 from m3p.world import world_from_dict
 
@@ -50,15 +49,13 @@ def test_the_map_says_which_hypotheses_no_view_can_tell_apart(twin_rooms):
     args = (ctx.graph, twin_rooms, ctx.sensor, ctx.cfg.neighbourhood_radius, ctx.grid)
     assert not views_tell_apart(twins, *args)
     assert views_tell_apart(one_room, *args)
-    assert isinstance(ctx, PlanningContext)
 
 
 def _open_twins():
-    """Two identical rooms with an opening (markers 1 and 2 in each), and marker 40 that only the
-    left room has, on its far wall."""
-    lms = [{"id": 1, "x": 2.0, "y": 1.0}, {"id": 2, "x": 2.0, "y": 1.4},
-           {"id": 1, "x": 7.0, "y": 1.0}, {"id": 2, "x": 7.0, "y": 1.4}, {"id": 40, "x": 0.3, "y": 1.2}]
-    return world_from_dict({"bounds": [0, 0, 10, 3], "landmarks": lms})
+    """Two identical rooms with an opening, and marker 40 that only the left room has."""
+    from test_lookalikes import _twins
+
+    return _twins(unique=True)
 
 
 def _agent_holding(world, held):

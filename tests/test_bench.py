@@ -5,7 +5,7 @@ import pytest
 
 from m3p.bench import parse_seeds, read_episodes, run_bench
 from m3p.errors import ConfigError
-from m3p.report import bench_json, wilson, write_report
+from m3p.report import bench_json, time_all, wilson, write_report
 from m3p.world import load_world, world_from_dict
 from m3p.world.generate import office_world, rooms_world
 
@@ -323,3 +323,14 @@ def test_the_bench_command_adds_its_command_to_a_directory_that_had_episodes(tmp
     assert r.returncode == 0, r.stderr
     md = (out / "report.md").read_text()
     assert "Command:" in md and "--seeds 0:1" not in md and "--seeds 1:2" in md
+
+
+def test_the_all_episodes_times_count_a_failure_at_its_time_limit():
+    ok = {"correct": True, "collisions": 0, "localized": True, "max_time_s": 300.0}
+    rs = [dict(ok, time_to_localize_s=t) for t in (10.0, 20.0, 30.0)]
+    rs += [dict(ok, correct=False, time_to_localize_s=5.0),  # wrong: fast, yet counted at the limit
+           dict(ok, collisions=1, time_to_localize_s=8.0)]  # a contact: likewise
+    t = time_all(rs)
+    assert t["mean"] == pytest.approx((10 + 20 + 30 + 300 + 300) / 5)
+    assert t["median"] == 30.0 and t["p90"] == pytest.approx(300.0)
+    assert time_all([]) is None

@@ -362,10 +362,14 @@ class LocalizationAgent:
         (the initialization's turn can prune the truth on residuals): from then on they see
         every scan."""
         if self.lookalikes is not None:
-            n, h = self._substeps(dt)
-            self.lookalikes.step(self.tracker, u, h, n, det)
+            self._step_places(u, dt, det)
         elif len(self.belief) <= MAX_PLACES:
             self.lookalikes = LookAlikes(self.belief, self.config.detector.p_nominal)
+
+    def _step_places(self, u, dt, det):
+        """The look-alike places through one cycle, in the belief's sub-steps."""
+        n, h = self._substeps(dt)
+        self.lookalikes.step(self.tracker, u, h, n, det)
 
     def _unsure(self) -> bool:
         ic, b = self.config.init, self.belief
@@ -406,8 +410,7 @@ class LocalizationAgent:
             self._event("bump", command=self._last_cmd.copy())
         self.belief, info = self._advance(u, dt, det)
         if self.lookalikes is not None:  # (None for a belief given to the agent, not initialized by it)
-            n, h = self._substeps(dt)
-            self.lookalikes.step(self.tracker, u, h, n, det)
+            self._step_places(u, dt, det)
         self.hypotheses = self._open_hypotheses()
         if self._calibration is not None:
             self._calibration.update(info)

@@ -43,12 +43,13 @@ class FreeGrid:
         self.res = res
         self.nx, self.ny = mask.shape
         self._flat = None  # pure-Python lookups for OMPL's callback, built on first use
+        self._regions = None  # connected free regions, labelled on first use (components)
 
     def components(self, xy) -> np.ndarray:
         """(N,) the connected region of the free grid (8-connected; a label from 1) of each point
         (N, >=2), or of the free cell nearest it: points in different regions cannot reach
         each other. Computed on first use."""
-        if getattr(self, "_regions", None) is None:
+        if self._regions is None:
             from scipy import ndimage
 
             labels, _ = ndimage.label(self.mask, structure=np.ones((3, 3)))
