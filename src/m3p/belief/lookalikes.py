@@ -23,6 +23,7 @@ invents more than the model says is not certified on a few chance items.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -37,6 +38,10 @@ SAME_PLACE_D2 = 16.0  # squared Mahalanobis distance (3 dof, 99.9%) within which
 CLOUD_SHIFT = 0.05  # m: members this far off in +-x and +-y
 CLOUD_TURN = 0.05  # rad: members at -5 ... +5 times this in heading
 MAX_PLACES = 64  # the heaviest of the initialization's modes kept as places (a floor's cost bound)
+# the places see with soft edges at least the cloud's offsets wide: a landmark within that of an
+# edge of a place's view (range, field of view, a wall's shadow) neither counts as surely missed
+# nor leaves its detection unexplained, as a place's pose may be that far off (maze seed 19 with
+# 1.5x noise: the true place 2 cm off saw a corner occlude a detected marker, 10 scans running)
 
 
 class LookAlikes:
@@ -56,6 +61,7 @@ class LookAlikes:
         self.covs = np.repeat(belief.covs, K, axis=0)
         self.beta = np.zeros(M * K)
         self.misses: MissLedger | None = None
+        self._tracker = None  # the places' tracker: the agent's, with the soft edges above
         self.unexplained = np.zeros((WINDOW, M * K))  # (scan slot, member) items it could not explain
         self.scans = 0
         self.item_nats = math.log((1.0 - p_nominal) / p_nominal)
@@ -73,6 +79,7 @@ class LookAlikes:
             return
         u = np.asarray(u, dtype=float)
         means, covs = self.means, self.covs
+        tracker = self._tolerant(tracker)
         for _ in range(substeps - 1):
             means, covs = tracker.predict(means, covs, u, dt=dt)
         accounts = self.misses if tracker.keeps_accounts else None
@@ -84,6 +91,15 @@ class LookAlikes:
         self.misses = aux["misses"] if tracker.keeps_accounts else None
         self.unexplained[self.scans % WINDOW] = aux["unexplained"][:, 0]
         self.scans += 1
+
+    def _tolerant(self, tracker):
+        """``tracker`` with its view's soft edges at least the places' cloud wide (made once)."""
+        if self._tracker is None or self._tracker.sensor is not tracker.sensor:
+            c = tracker.cfg
+            cfg = replace(c, edge_range=max(c.edge_range, CLOUD_SHIFT), edge_bearing=max(c.edge_bearing, CLOUD_TURN),
+                          edge_occlusion=max(c.edge_occlusion, CLOUD_SHIFT))
+            self._tracker = type(tracker)(tracker.motion, tracker.sensor, cfg)
+        return self._tracker
 
     def margin(self, mean, cov) -> float:
         """The smallest log-odds (nats) of the place at the pose ``mean`` (covariance ``cov``)
