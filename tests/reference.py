@@ -562,3 +562,21 @@ def _segments_free(grid, a, bs) -> np.ndarray:
     t = np.where(k == n[seg] - 1, 1.0, t)[:, None]
     ok = grid.free_many(a[None, :2] * (1 - t) + bs[seg, :2] * t)
     return np.bincount(seg, weights=~ok, minlength=len(bs)) == 0
+
+
+def cast_rays(segs, poses, angles, range_max):
+    """(N, K) distance from each pose along each beam to the nearest of every edge (no grid), inf
+    beyond range_max: m3p.models.raycast_kernel's reference."""
+    segs = np.asarray(segs, dtype=float).reshape(-1, 4)
+    th = poses[:, 2, None] + np.asarray(angles)[None, :]  # (N, K)
+    d = np.stack([np.cos(th), np.sin(th)], axis=-1)[:, :, None, :]  # (N, K, 1, 2)
+    p = poses[:, None, None, :2]
+    a, sv = segs[None, None, :, :2], segs[None, None, :, 2:] - segs[None, None, :, :2]
+    q = a - p
+    den = d[..., 0] * sv[..., 1] - d[..., 1] * sv[..., 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (q[..., 0] * sv[..., 1] - q[..., 1] * sv[..., 0]) / den
+        u = (q[..., 0] * d[..., 1] - q[..., 1] * d[..., 0]) / den
+    hit = (np.abs(den) >= 1e-14) & (t >= 0) & (u >= 0) & (u <= 1)
+    r = np.where(hit, t, np.inf).min(axis=2) if len(segs) else np.full(th.shape, np.inf)
+    return np.where(r <= range_max, r, np.inf)

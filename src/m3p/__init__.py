@@ -14,7 +14,7 @@ __version__ = "0.1.0"
 logging.getLogger(__name__).addHandler(logging.NullHandler())  # the application configures logging
 
 _EXPORTS = {"LocalizationAgent": "agent", "Detection": "agent", "Command": "agent", "Estimate": "agent",
-            "load_world": "world"}
+            "load_world": "world", "LaserScan": "models.lidar"}
 __all__ = sorted(_EXPORTS) + ["__version__"]
 
 

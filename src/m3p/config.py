@@ -86,6 +86,41 @@ class SensorConfig(_Validated):
 
 
 @dataclass(frozen=True)
+class LidarConfig(_Validated):
+    """A 2D laser scanner, in sensor_msgs/LaserScan's terms (REP-103: beam i at angle_min + i *
+    angle_increment, counter-clockwise from the robot's x axis, the scanner at the robot's
+    centre). It sees every wall, obstacle and occupied map cell."""
+
+    angle_min: float = -2.356  # rad
+    angle_max: float = 2.356  # rad
+    beams: int = 271
+    range_min: float = 0.05  # m: a shorter return is no return, as in ROS
+    range_max: float = 8.0  # m: a longer one too
+    range_std: float = 0.02  # m, each return's noise
+
+    SECTION = "lidar"
+    RANGES = {
+        "angle_min": dict(lo=-math.pi, hi=math.pi),
+        "angle_max": dict(lo=-math.pi, hi=math.pi),
+        "beams": dict(lo=1, hi=100_000, integer=True),
+        "range_min": dict(lo=0),
+        "range_max": dict(lo=0, lo_open=True),
+        "range_std": dict(lo=0, lo_open=True),
+    }
+
+    def _extra_checks(self):
+        if self.angle_max < self.angle_min or (self.beams > 1 and self.angle_max == self.angle_min):
+            raise ConfigError(f"lidar.angle_max must be > lidar.angle_min, got {self.angle_max!r} <= {self.angle_min!r}")
+        if self.range_max <= self.range_min:
+            raise ConfigError(f"lidar.range_max must be > lidar.range_min, got {self.range_max!r}")
+
+    @property
+    def angle_increment(self) -> float:
+        """rad between neighbouring beams (0 for one beam)."""
+        return (self.angle_max - self.angle_min) / (self.beams - 1) if self.beams > 1 else 0.0
+
+
+@dataclass(frozen=True)
 class MotionConfig(_Validated):
     """Unicycle with velocity noise (paper V-A). Defaults: the authors' values."""
 

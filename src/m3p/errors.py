@@ -19,3 +19,8 @@ class ConfigError(M3PError):
 
 class PlanningError(M3PError):
     """A planning call could not produce a result (the M3P loop falls back, never exits)."""
+
+
+class ScanError(M3PError):
+    """A laser scan handed to m3p is malformed (the message names the field), e.g.
+    ``LaserScan.angle_increment must be finite, got nan``."""

@@ -13,14 +13,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ..config import MotionConfig, SensorConfig
+from ..config import LidarConfig, MotionConfig, SensorConfig
 from ..errors import ConfigError, WorldError
 from ..geometry import polygon_edges, segments_intersect_proper
 from .files import read_text_file
 from .occupancy import load_map
 from .world import World
 
-TOP_KEYS = {"name", "map", "bounds", "walls", "obstacles", "landmarks", "robot", "sensor", "motion", "start_pose"}
+TOP_KEYS = {"name", "map", "bounds", "walls", "obstacles", "landmarks", "robot", "sensor", "motion", "start_pose",
+            "lidar"}
 SENSOR_KEYS = {  # file key -> (config field, degrees?)
     "max_range": ("max_range", False),
     "half_fov_deg": ("half_fov", True),
@@ -30,6 +31,7 @@ SENSOR_KEYS = {  # file key -> (config field, degrees?)
     "bearing_std_growth_deg": ("bearing_std_growth", True),
     "max_incidence_deg": ("max_incidence", True),
 }
+LIDAR_KEYS = {k: (k, False) for k in ("angle_min", "angle_max", "beams", "range_min", "range_max", "range_std")}
 MOTION_KEYS = {k: (k, False) for k in (
     "dt", "max_speed", "max_turn_rate", "speed_std", "speed_std_growth", "turn_rate_std", "turn_rate_std_growth")}
 BUILTIN = {"maze": "maze.yaml", "four-rooms": "four_rooms.yaml", "office": "office.yaml"}
@@ -117,6 +119,8 @@ def _section(label, name, data, keys, cls):
         fname, deg = keys[k]
         x = _num(label, f"{name}.{k}", v)
         kw[fname] = math.radians(x) if deg else x
+        if type(getattr(cls, fname, None)) is int and x.is_integer():  # a count (lidar.beams)
+            kw[fname] = int(x)
     try:
         return cls(**kw)
     except ConfigError as e:
@@ -139,7 +143,7 @@ def world_from_dict(data: dict, source: str = "<memory>", default_name: str = "w
             raise WorldError(f"{label}: {k!s} is not a known key (known: {', '.join(sorted(TOP_KEYS))})")
     occupancy = _occupancy(label, data.get("map"), base_dir)
     for k in ("bounds", "landmarks"):
-        if k not in data and not (k == "bounds" and occupancy is not None):
+        if k not in data and not (k == "bounds" and occupancy is not None) and not (k == "landmarks" and "lidar" in data):
             raise WorldError(f"{label}: {k} is required")
     name = data.get("name", default_name)
     if not isinstance(name, str) or not name or len(name) > 200:
@@ -179,7 +183,7 @@ def world_from_dict(data: dict, source: str = "<memory>", default_name: str = "w
             raise WorldError(f"{label}: obstacles[{i}] is self-intersecting")
         obstacles.append(pts)
 
-    lms = data["landmarks"]
+    lms = data.get("landmarks", [])
     if not isinstance(lms, list):
         raise WorldError(f"{label}: landmarks must be a list of {{id, x, y}}, got {_short(lms)}")
     ids, xy, yaw = [], [], []
@@ -215,11 +219,12 @@ def world_from_dict(data: dict, source: str = "<memory>", default_name: str = "w
 
     sensor = _section(label, "sensor", data.get("sensor"), SENSOR_KEYS, SensorConfig)
     motion = _section(label, "motion", data.get("motion"), MOTION_KEYS, MotionConfig)
+    lidar = _section(label, "lidar", data["lidar"], LIDAR_KEYS, LidarConfig) if data.get("lidar") is not None else None
 
     world = World(bounds=bounds, walls=walls, obstacles=tuple(obstacles), landmark_ids=ids,
                   landmark_xy=xy, robot_radius=radius, sensor=sensor, motion=motion,
                   name=name, source=source, occupancy=occupancy,
-                  landmark_yaw=np.array(yaw, dtype=float))
+                  landmark_yaw=np.array(yaw, dtype=float), lidar=lidar)
     if data.get("start_pose") is not None:
         sp = np.array(_numlist(label, "start_pose", data["start_pose"], 3))
         check_pose(world, sp, f"{label}: start_pose")

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import MotionConfig, SensorConfig
+from ..config import LidarConfig, MotionConfig, SensorConfig
 from ..geometry import nearest_segment_distance, point_segment_distance, points_in_polygon, polygon_edges
 from ..jit import njit
 from .occupancy import OccupancyGrid
@@ -27,6 +27,7 @@ class World:
     landmark_yaw: (L,) direction each marker's face points (rad), NaN for a marker seen from
         every side (sensor.max_incidence bounds the angle it is seen at).
     occupancy: an OccupancyGrid (a ROS map) whose occupied cells block motion and sight, or None.
+    lidar: the robot's laser scanner (a LidarConfig), or None for a robot with markers only.
     """
 
     bounds: np.ndarray
@@ -42,6 +43,7 @@ class World:
     source: str = "<memory>"
     occupancy: OccupancyGrid | None = None
     landmark_yaw: np.ndarray | None = None
+    lidar: LidarConfig | None = None
 
     def __post_init__(self):
         if self.landmark_yaw is None:
@@ -77,6 +79,8 @@ class World:
         if self.occupancy is not None:
             h.update(self.occupancy.content_bytes())
         h.update(json.dumps([self.robot_radius, repr(self.sensor), repr(self.motion)]).encode())
+        if self.lidar is not None:
+            h.update(repr(self.lidar).encode())
         return h.hexdigest()[:16]
 
     @property

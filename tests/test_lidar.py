@@ -1,0 +1,101 @@
+"""The lidar's pieces: the scan type, the world's ``lidar:`` block and the ray caster."""
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from m3p import LaserScan, load_world
+from m3p.errors import ScanError, WorldError
+from m3p.models.lidar import LidarSensor
+from m3p.world.generate import rooms_world, write_map_world
+from m3p.world.loader import world_from_dict
+from reference import cast_rays
+
+LIDAR = {"angle_min": -2.356, "angle_max": 2.356, "beams": 271, "range_min": 0.05, "range_max": 8.0,
+         "range_std": 0.02}
+BOX = {"name": "box", "bounds": [0, 0, 4, 3], "landmarks": [],
+       "walls": [[0, 0, 4, 0], [4, 0, 4, 3], [4, 3, 0, 3], [0, 3, 0, 0], [2, 0, 2, 1.5]], "lidar": LIDAR}
+
+
+def test_a_scan_reads_no_return_as_ros_does():
+    s = LaserScan([1.0, math.inf, math.nan, 0.01, 9.0, 8.0, 0.05], -1.0, 0.5, 0.05, 8.0)
+    assert s.valid.tolist() == [True, False, False, False, False, True, True]
+    assert np.allclose(s.angles, -1.0 + 0.5 * np.arange(7))
+
+
+@pytest.mark.parametrize("kw, field", [
+    (dict(angle_increment=math.nan), "angle_increment"),
+    (dict(range_min=2.0, range_max=1.0), "range_max"),
+    (dict(ranges="far"), "ranges"),
+    (dict(angle_min=None), "angle_min"),
+])
+def test_a_malformed_scan_is_refused_naming_its_field(kw, field):
+    args = dict(ranges=[1.0, 2.0], angle_min=0.0, angle_increment=0.1, range_min=0.1, range_max=5.0) | kw
+    with pytest.raises(ScanError, match=f"LaserScan.{field}"):
+        LaserScan(**args)
+
+
+def test_a_world_carries_its_lidar_and_needs_no_markers():
+    w = world_from_dict({k: v for k, v in BOX.items() if k != "landmarks"}, source="box.yaml")
+    assert w.lidar.beams == 271 and isinstance(w.lidar.beams, int) and len(w.landmark_ids) == 0
+    assert math.isclose(w.lidar.angle_increment, 4.712 / 270)
+    assert load_world("maze").lidar is None
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"beams": 2.5}, "lidar.beams must be an integer"),
+    ({"range_max": 0.01}, "lidar.range_max must be > lidar.range_min"),
+    ({"angle_max": -3.0}, "lidar.angle_max must be > lidar.angle_min"),
+    ({"range_std": 0}, "lidar.range_std must be > 0"),
+    ({"fov": 1}, "lidar.fov is not a known key"),
+])
+def test_a_bad_lidar_block_names_the_file_and_field(change, message):
+    with pytest.raises(WorldError, match=f"box.yaml: {message}"):
+        world_from_dict(BOX | {"lidar": LIDAR | change}, source="box.yaml")
+
+
+def test_the_ranges_are_the_distances_to_the_walls():
+    s = LidarSensor(world_from_dict(BOX))
+    r = s.ranges(np.array([[1.0, 1.0, 0.0], [3.0, 2.0, math.pi / 2]]), np.array([0, math.pi / 2, math.pi, math.pi / 4]))
+    # from (1, 1): the wall x = 2 at 1 m; y = 3 at 2 m; x = 0 at 1 m; 45 degrees passes over the
+    # half wall (it ends at y = 1.5) to y = 3 at x = 3; from (3, 2) facing +y: the top wall,
+    # over the half wall to x = 0, the floor, the top wall at x = 2
+    assert np.allclose(r[0], [1.0, 2.0, 1.0, 2.0 * math.sqrt(2)])
+    assert np.allclose(r[1], [1.0, 3.0, 2.0, math.sqrt(2)])
+    assert np.isinf(s.grid.cast(np.array([[1.0, 1.0, 0.0]]), np.array([math.pi / 2]), 1.5)).all()
+
+
+@pytest.mark.parametrize("which", ["maze", "map"])
+def test_the_ray_caster_agrees_with_every_edge_tested(which, tmp_path):
+    if which == "maze":
+        w = world_from_dict(yaml.safe_load(_maze_file().read_text()) | {"lidar": LIDAR}, source="maze")
+    else:  # a map_server building: its occupied cells' edges
+        write_map_world(rooms_world(2, 2, seed=3, wall=0.1), tmp_path / "b.yaml", resolution=0.05, thickness=0.1)
+        w = world_from_dict(yaml.safe_load((tmp_path / "b.yaml").read_text()) | {"lidar": LIDAR},
+                            source="b.yaml", base_dir=tmp_path)
+    s = LidarSensor(w)
+    rng = np.random.default_rng(0)
+    poses = w.sample_free(40, rng=rng)
+    got = s.ranges(poses)
+    want = cast_rays(w.occluders, poses, s.angles, w.lidar.range_max)
+    assert np.isfinite(got).mean() > 0.5
+    assert np.array_equal(np.isinf(got), np.isinf(want))
+    assert np.allclose(got[np.isfinite(got)], want[np.isfinite(want)], atol=1e-9)
+
+
+def test_the_true_scan_is_the_ranges_with_their_noise_and_repeats_for_a_seed():
+    s = LidarSensor(world_from_dict(BOX))
+    pose = np.array([1.0, 1.0, 0.3])
+    a = s.sample(pose, rng=np.random.default_rng(4))
+    assert np.array_equal(a.ranges, s.sample(pose, rng=np.random.default_rng(4)).ranges)
+    err = np.concatenate([s.sample(pose, rng=np.random.default_rng(k)).ranges - s.ranges(pose[None])[0]
+                          for k in range(40)])
+    assert abs(err.mean()) < 0.002 and 0.018 < err.std() < 0.022 and a.valid.all()
+
+
+def _maze_file():
+    from importlib import resources
+
+    return resources.files("m3p.world").joinpath("data", "maze.yaml")
