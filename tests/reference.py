@@ -580,3 +580,61 @@ def cast_rays(segs, poses, angles, range_max):
     hit = (np.abs(den) >= 1e-14) & (t >= 0) & (u >= 0) & (u <= 1)
     r = np.where(hit, t, np.inf).min(axis=2) if len(segs) else np.full(th.shape, np.inf)
     return np.where(r <= range_max, r, np.inf)
+
+
+def field_read(field, points):
+    """Bilinear distance and gradient from a DistanceField's grid: m3p.models.distance_field's reference."""
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    u = (p[:, 0] - field.x0) / field.resolution - 0.5
+    v = (p[:, 1] - field.y0) / field.resolution - 0.5
+    i, j = np.floor(u).astype(int), np.floor(v).astype(int)
+    ny, nx = field.d.shape
+    off = (i < 0) | (j < 0) | (i + 1 >= nx) | (j + 1 >= ny)
+    i, j = np.clip(i, 0, nx - 2), np.clip(j, 0, ny - 2)
+    fx, fy = u - i, v - j
+    a, b, c, e = field.d[j, i], field.d[j, i + 1], field.d[j + 1, i], field.d[j + 1, i + 1]
+    d = (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + e * fx) * fy
+    gx = ((b - a) * (1 - fy) + (e - c) * fy) / field.resolution
+    gy = ((c - a) * (1 - fx) + (e - b) * fx) / field.resolution
+    return np.where(off, field.cap, d), np.column_stack([np.where(off, 0.0, gx), np.where(off, 0.0, gy)])
+
+
+def scan_match(model, mean, cov, ranges, angles, temper):
+    """One mode's update by one scan (m3p.belief.scan_kernel's reference): (mean, cov, log-weight
+    gain, log-likelihood, items)."""
+    c = model.consts
+    Pinv = np.linalg.inv(cov)
+    ok = (ranges >= c.range_min) & (ranges <= c.range_max)
+
+    def normal_equations(x):
+        th = x[2] + angles[ok]
+        r = ranges[ok]
+        d, g = field_read(model.field, np.column_stack([x[0] + r * np.cos(th), x[1] + r * np.sin(th)]))
+        use = d <= c.outlier
+        J = np.column_stack([g[:, 0], g[:, 1], r * (g[:, 1] * np.cos(th) - g[:, 0] * np.sin(th))])[use]
+        dx = pose_residual(x, mean)
+        w = temper / c.hit_var
+        return Pinv + w * J.T @ J, Pinv @ dx + w * J.T @ d[use]
+
+    x = np.array(mean, dtype=float)
+    for _ in range(c.iterations):
+        H, g = normal_equations(x)
+        step = np.linalg.solve(H, g)
+        x = x - step
+        x[2] = wrap_angle(x[2])
+        if abs(step[0]) + abs(step[1]) < 1e-6 and abs(step[2]) < 1e-6:
+            break
+    H, _ = normal_equations(x)
+    P = np.linalg.inv(H)
+    P = 0.5 * (P + P.T)
+    expect = cast_rays(model.edges.segs, x[None], angles, c.range_max)[0]
+    th = x[2] + angles
+    d, _ = field_read(model.field, np.column_stack([x[0] + ranges * np.cos(th), x[1] + ranges * np.sin(th)]))
+    hit = c.log_hit_norm - 0.5 * d ** 2 / c.hit_var
+    ret = np.logaddexp(hit, c.log_rand)
+    through = ok & (ranges > expect + c.through)
+    drop = ~ok & (expect < c.range_max - c.through)
+    ll_k = np.where(ok, np.where(through, c.log_rand, ret), np.where(drop, c.log_drop, 0.0))
+    dx = pose_residual(x, mean)
+    gain = temper * ll_k.sum() - 0.5 * dx @ Pinv @ dx + 0.5 * (np.log(np.linalg.det(P)) - np.log(np.linalg.det(cov)))
+    return x, P, gain, ll_k.sum(), float(through.sum() + drop.sum())

@@ -99,3 +99,54 @@ def _maze_file():
     from importlib import resources
 
     return resources.files("m3p.world").joinpath("data", "maze.yaml")
+
+
+def _maze_with_lidar():
+    return world_from_dict(yaml.safe_load(_maze_file().read_text()) | {"lidar": LIDAR}, source="maze")
+
+
+def test_the_scan_update_agrees_with_its_reference():
+    from m3p.belief.scan_update import ScanModel
+    from m3p.config import ScanConfig
+    from reference import scan_match
+
+    w = _maze_with_lidar()
+    sensor, model = LidarSensor(w), ScanModel(w, ScanConfig())
+    rng = np.random.default_rng(5)
+    truths = w.sample_free(3, rng=rng)
+    scans = [model.beams(sensor.sample(t, rng=rng)) for t in truths]
+    angles = scans[0][1]
+    means = np.vstack([truths + rng.normal(0, [0.05, 0.05, 0.03], (3, 3)), w.sample_free(3, rng=rng)])
+    covs = np.repeat(np.diag([0.01, 0.01, 0.004])[None], 6, axis=0)
+    mix = np.array([0, 1, 2, 0, 1, 2])
+    got = model.update(means, covs, mix, np.vstack([s[0] for s in scans]), angles, 0.5)
+    for f in range(6):
+        want = scan_match(model, means[f], covs[f], scans[mix[f]][0], angles, 0.5)
+        for g, e in zip(got, want):
+            assert np.allclose(g[f], e, rtol=1e-7, atol=1e-9)
+
+
+def test_a_mode_near_the_truth_is_matched_to_it_and_outweighs_other_places():
+    from m3p.belief.scan_update import ScanModel
+    from m3p.config import ScanConfig
+
+    w = _maze_with_lidar()
+    sensor, model = LidarSensor(w), ScanModel(w, ScanConfig())
+    rng = np.random.default_rng(11)
+    for truth in w.sample_free(20, rng=rng):  # 20 poses: a statement over poses, not one
+        r, a = model.beams(sensor.sample(truth, rng=rng))
+        off = truth + np.r_[rng.normal(0, 0.05, 2), rng.normal(0, 0.03)]
+        others = w.sample_free(5, rng=rng)
+        means = np.vstack([off, others])
+        covs = np.repeat(np.diag([0.01, 0.01, 0.01])[None], 6, axis=0)
+        m, P, gain, ll, items = model.update(means, covs, np.zeros(6, dtype=np.int64), r[None], a, 1.0)
+        err = np.r_[m[0, :2] - truth[:2], math.remainder(m[0, 2] - truth[2], 2 * math.pi)]
+        assert np.hypot(*err[:2]) < 0.03 and abs(err[2]) < 0.03, (truth, m[0])
+        assert err @ np.linalg.solve(P[0], err) < 25.0  # its covariance covers its error (chi2, 3 dof, far tail)
+        # a pose whose view differs from the truth's (a tenth of the beams by 15 cm) is told
+        # apart; one matched onto a look-alike of the truth's view (the maze has many) need not be
+        views = sensor.ranges(m, a)
+        same = np.isclose(views, sensor.ranges(truth[None], a), atol=0.15, rtol=0) | (np.isinf(views) & np.isinf(
+            sensor.ranges(truth[None], a)))
+        other = (1.0 - same.mean(axis=1))[1:] > 0.1
+        assert (gain[0] > gain[1:][other] + 10.0).all() and (items[0] <= items[1:][other]).all()

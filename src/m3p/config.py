@@ -387,6 +387,33 @@ class PlannerConfig(_Validated):
 
 
 @dataclass(frozen=True)
+class ScanConfig(_Validated):
+    """How a laser scan weighs and moves each mode (m3p.belief.scan_update): a likelihood field
+    as AMCL's (each return's distance to the map's nearest wall), each mode matched to the scan
+    by Gauss-Newton from its mean, and the beams that see through a wall the mode expects, or
+    return nothing where it expects one, counted against it."""
+
+    hit_std: float = 0.05  # m: a return's distance to the nearest wall (AMCL's sigma_hit: the scanner's and the map's error)
+    z_rand: float = 0.05  # share of returns from what the map does not hold (people, furniture), uniform in range
+    max_beams: int = 60  # beams used of a scan, evenly spread (neighbours' errors are correlated)
+    outlier_dist: float = 0.3  # m: a return farther than this from every wall does not pull the pose
+    through_margin: float = 0.15  # m: a return this far beyond the wall a mode expects sees through it
+    p_dropout: float = 0.05  # a beam that should hit a wall within range returns nothing (glass, black paint)
+    iterations: int = 5  # Gauss-Newton steps of the scan match
+
+    SECTION = "scan"
+    RANGES = {
+        "hit_std": dict(lo=0, lo_open=True),
+        "z_rand": dict(lo=0, hi=1, lo_open=True, hi_open=True),
+        "max_beams": dict(lo=1, hi=10_000, integer=True),
+        "outlier_dist": dict(lo=0, lo_open=True),
+        "through_margin": dict(lo=0, lo_open=True),
+        "p_dropout": dict(lo=0, hi=1, lo_open=True, hi_open=True),
+        "iterations": dict(lo=1, hi=50, integer=True),
+    }
+
+
+@dataclass(frozen=True)
 class Config:
     """All parameters of an episode except the world's own sensor and motion."""
 
@@ -395,6 +422,7 @@ class Config:
     graph: GraphConfig = field(default_factory=GraphConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
+    scan: ScanConfig = field(default_factory=ScanConfig)
     max_time: float = 300.0  # s of simulated time
 
     def __post_init__(self):

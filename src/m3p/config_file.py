@@ -1,6 +1,6 @@
 """Parameters from a file: ``m3p run/bench --config FILE`` (YAML or JSON, safely loaded).
 
-The file is a mapping of sections (``tracker``, ``init``, ``graph``, ``planner``,
+The file is a mapping of sections (``tracker``, ``init``, ``graph``, ``planner``, ``scan``,
 ``detector``) to mappings of parameters, each a field of that section's dataclass in
 :mod:`m3p.config`, e.g.::
 
@@ -22,7 +22,7 @@ from pathlib import Path
 from .config import Config
 from .errors import ConfigError
 
-SECTIONS = ("tracker", "init", "graph", "planner", "detector")
+SECTIONS = ("tracker", "init", "graph", "planner", "detector", "scan")
 _KIND = {bool: "true or false", float: "a number", int: "an integer", str: "a string"}
 BY_OPTION = {("tracker", "weight_model"): "--weight-model"}
 

@@ -1,0 +1,148 @@
+"""Each mode's update by a laser scan, compiled: one call per block of modes.
+
+Mode f (of mixture ``mix[f]``, whose scan is ``ranges[mix[f]]``) is matched to its scan from its
+mean by Gauss-Newton on the likelihood field (each return's distance to the nearest wall, read
+from m3p.models.distance_field, its residual; the mode's prior its own Gaussian), the posterior
+covariance the inverse of the final Hessian. Its weight gains the Laplace approximation of the
+scan's evidence: the tempered log-likelihood at the match, less the prior's Mahalanobis term, plus
+half the log ratio of the covariances' determinants. The log-likelihood of a return is AMCL's
+likelihood field (a Gaussian of its distance to the nearest wall, mixed with a uniform share
+z_rand), except where the beam reaches beyond the wall the matched pose expects (ray cast at the
+match): it has seen through that wall, and is only a random return; a beam that returns nothing
+where the pose expects a wall within range is a dropout. Those two are the scan's items against
+the mode: what tells two look-alike poses apart, not how well either fits.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from ..geometry import wrap_scalar
+from ..jit import njit
+from ..models.distance_field import read_one
+from ..models.raycast_kernel import _cast_one
+
+
+class ScanConstants(NamedTuple):
+    """The scalars the kernel reads (a namedtuple: numba reads its fields by name)."""
+
+    hit_var: float  # m^2
+    log_hit_norm: float  # log((1 - z_rand) / (sqrt(2 pi) hit_std))
+    log_rand: float  # log(z_rand / range_max)
+    log_drop: float  # log(p_dropout)
+    outlier: float  # m
+    through: float  # m
+    range_min: float
+    range_max: float
+    iterations: int
+
+
+def match_block(a, b, means, covs, mix, ranges, angles, c, temper, field, edges, out_m, out_P, out_dlw, out_ll,
+                out_items):
+    """Modes a..b-1 of the batch into the outputs (see the module's docstring)."""
+    fd, fx0, fy0, fres, fcap = field
+    ex0, ey0, ecell, enx, eny, estart, eidx, esegs = edges
+    _match(a, b, means, covs, mix, ranges, angles, c, temper, fd, fx0, fy0, fres, fcap, ex0, ey0, ecell, enx, eny,
+           estart, eidx, esegs, out_m, out_P, out_dlw, out_ll, out_items)
+
+
+@njit(nogil=True)
+def _match(a, b, means, covs, mix, ranges, angles, c, temper, fd, fx0, fy0, fres, fcap, ex0, ey0, ecell, enx, eny,
+           estart, eidx, esegs, out_m, out_P, out_dlw, out_ll, out_items):
+    K = angles.shape[0]
+    H, g, x, Pinv = np.empty((3, 3)), np.empty(3), np.empty(3), np.empty((3, 3))
+    for f in range(a, b):
+        s = mix[f]
+        Pinv[:, :] = np.linalg.inv(covs[f])
+        x[:] = means[f]
+        for _ in range(c.iterations):
+            _normal_equations(x, means[f], Pinv, ranges[s], angles, c, temper, fd, fx0, fy0, fres, fcap, H, g)
+            dx = np.linalg.solve(H, g)
+            x[0] -= dx[0]
+            x[1] -= dx[1]
+            x[2] = wrap_scalar(x[2] - dx[2])
+            if abs(dx[0]) + abs(dx[1]) < 1e-6 and abs(dx[2]) < 1e-6:
+                break
+        _normal_equations(x, means[f], Pinv, ranges[s], angles, c, temper, fd, fx0, fy0, fres, fcap, H, g)
+        P = np.linalg.inv(H)
+        out_P[f] = 0.5 * (P + P.T)
+        out_m[f] = x
+        ll, items = 0.0, 0.0
+        for k in range(K):
+            lk, it = _beam_loglik(x, ranges[s, k], angles[k], c, fd, fx0, fy0, fres, fcap, ex0, ey0, ecell, enx, eny,
+                                  estart, eidx, esegs)
+            ll += lk
+            items += it
+        d0, d1, d2 = x[0] - means[f, 0], x[1] - means[f, 1], wrap_scalar(x[2] - means[f, 2])
+        maha = 0.0
+        for i in range(3):
+            di = d0 if i == 0 else (d1 if i == 1 else d2)
+            for j in range(3):
+                dj = d0 if j == 0 else (d1 if j == 1 else d2)
+                maha += di * Pinv[i, j] * dj
+        logdet = math.log(max(np.linalg.det(out_P[f]), 1e-300)) - math.log(max(np.linalg.det(covs[f]), 1e-300))
+        out_dlw[f] = temper * ll - 0.5 * maha + 0.5 * logdet
+        out_ll[f] = ll
+        out_items[f] = items
+
+
+@njit(nogil=True)
+def _normal_equations(x, mu, Pinv, r, angles, c, temper, fd, fx0, fy0, fres, fcap, H, g):
+    """H = P^-1 + temper J^T J / hit_var and g = P^-1 (x - mu) + temper J^T d / hit_var at x,
+    over the returns within ``outlier`` of a wall."""
+    d0, d1, d2 = x[0] - mu[0], x[1] - mu[1], wrap_scalar(x[2] - mu[2])
+    for i in range(3):
+        g[i] = Pinv[i, 0] * d0 + Pinv[i, 1] * d1 + Pinv[i, 2] * d2
+        for j in range(3):
+            H[i, j] = Pinv[i, j]
+    w = temper / c.hit_var
+    for k in range(angles.shape[0]):
+        rk = r[k]
+        if not (rk >= c.range_min and rk <= c.range_max):
+            continue
+        cs, sn = math.cos(x[2] + angles[k]), math.sin(x[2] + angles[k])
+        d, gx, gy = read_one(x[0] + rk * cs, x[1] + rk * sn, fd, fx0, fy0, fres, fcap)
+        if d > c.outlier:
+            continue
+        J0, J1, J2 = gx, gy, rk * (gy * cs - gx * sn)
+        g[0] += w * J0 * d
+        g[1] += w * J1 * d
+        g[2] += w * J2 * d
+        H[0, 0] += w * J0 * J0
+        H[0, 1] += w * J0 * J1
+        H[0, 2] += w * J0 * J2
+        H[1, 1] += w * J1 * J1
+        H[1, 2] += w * J1 * J2
+        H[2, 2] += w * J2 * J2
+    H[1, 0], H[2, 0], H[2, 1] = H[0, 1], H[0, 2], H[1, 2]
+
+
+@njit(nogil=True)
+def _beam_loglik(x, rk, ak, c, fd, fx0, fy0, fres, fcap, ex0, ey0, ecell, enx, eny, estart, eidx, esegs):
+    """One beam's log-likelihood at the pose x, and 1 where it counts against the pose (it sees
+    through a wall the pose expects, or returns nothing where the pose expects one)."""
+    expect = _cast_one(x[0], x[1], x[2] + ak, c.range_max, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
+    if not (rk >= c.range_min and rk <= c.range_max):
+        if expect < c.range_max - c.through:
+            return c.log_drop, 1.0
+        return 0.0, 0.0
+    if rk > expect + c.through:
+        return c.log_rand, 1.0
+    cs, sn = math.cos(x[2] + ak), math.sin(x[2] + ak)
+    d, _, _ = read_one(x[0] + rk * cs, x[1] + rk * sn, fd, fx0, fy0, fres, fcap)
+    hit = c.log_hit_norm - 0.5 * d * d / c.hit_var
+    m = max(hit, c.log_rand)
+    return m + math.log(math.exp(hit - m) + math.exp(c.log_rand - m)), 0.0
+
+
+def constants(cfg, lidar) -> ScanConstants:
+    """The kernel's scalars from a ScanConfig and the world's LidarConfig."""
+    return ScanConstants(
+        hit_var=cfg.hit_std ** 2,
+        log_hit_norm=math.log((1.0 - cfg.z_rand) / (math.sqrt(2.0 * math.pi) * cfg.hit_std)),
+        log_rand=math.log(cfg.z_rand / lidar.range_max), log_drop=math.log(cfg.p_dropout),
+        outlier=float(cfg.outlier_dist), through=float(cfg.through_margin), range_min=float(lidar.range_min),
+        range_max=float(lidar.range_max), iterations=int(cfg.iterations))
