@@ -8,6 +8,7 @@ import yaml
 
 from m3p import LaserScan, load_world
 from m3p.errors import ScanError, WorldError
+from m3p.geometry import pose_residual
 from m3p.models.lidar import LidarSensor
 from m3p.world.generate import rooms_world, write_map_world
 from m3p.world.loader import world_from_dict
@@ -150,3 +151,24 @@ def test_a_mode_near_the_truth_is_matched_to_it_and_outweighs_other_places():
             sensor.ranges(truth[None], a)))
         other = (1.0 - same.mean(axis=1))[1:] > 0.1
         assert (gain[0] > gain[1:][other] + 10.0).all() and (items[0] <= items[1:][other]).all()
+
+
+def test_the_global_initialization_from_one_scan_holds_the_truth():
+    from m3p.belief.scan_init import scan_prior
+    from m3p.belief.scan_update import ScanModel
+    from m3p.config import ScanConfig
+
+    w = _maze_with_lidar()
+    sensor, model = LidarSensor(w), ScanModel(w, ScanConfig())
+    rng = np.random.default_rng(21)
+    counts = []
+    for truth in w.sample_free(10, rng=rng):  # any pose of the maze, not one
+        b = scan_prior(model, w, sensor.sample(truth, rng=rng), temper=0.3, delta_w=0.01)
+        e = pose_residual(b.means, truth)
+        d2 = np.einsum("na,nab,nb->n", e, np.linalg.inv(b.covs), e)
+        # a mode a few cm from the truth whose covariance covers it (chi2, 3 dof, 99.9%)
+        assert ((np.hypot(e[:, 0], e[:, 1]) < 0.05) & (d2 < 16.0)).any(), truth
+        assert np.isclose(b.weights.sum(), 1.0)
+        counts.append(len(b))
+    # the maze's rooms look alike in fours and eights: several modes, never the grid's thousands
+    assert 1 <= min(counts) and max(counts) <= 64

@@ -400,6 +400,9 @@ class ScanConfig(_Validated):
     through_margin: float = 0.15  # m: a return this far beyond the wall a mode expects sees through it
     p_dropout: float = 0.05  # a beam that should hit a wall within range returns nothing (glass, black paint)
     iterations: int = 5  # Gauss-Newton steps of the scan match
+    # the global initialization's grid (m3p.belief.scan_init): coarser is faster on a large floor
+    init_step: float = 0.1  # m between positions
+    init_turn: float = 0.05  # rad between headings
 
     SECTION = "scan"
     RANGES = {
@@ -410,6 +413,8 @@ class ScanConfig(_Validated):
         "through_margin": dict(lo=0, lo_open=True),
         "p_dropout": dict(lo=0, hi=1, lo_open=True, hi_open=True),
         "iterations": dict(lo=1, hi=50, integer=True),
+        "init_step": dict(lo=0, lo_open=True),
+        "init_turn": dict(lo=0, hi=math.pi, lo_open=True),
     }
 
 
