@@ -172,3 +172,31 @@ def test_the_global_initialization_from_one_scan_holds_the_truth():
         counts.append(len(b))
     # the maze's rooms look alike in fours and eights: several modes, never the grid's thousands
     assert 1 <= min(counts) and max(counts) <= 64
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_tracker_follows_a_driven_robot_by_its_scans_alone(seed):
+    from m3p.belief import GaussianMixtureBelief
+    from m3p.belief.scan_update import ScanModel
+    from m3p.belief.tracker import MultiHypothesisTracker
+    from m3p.config import ScanConfig, TrackerConfig
+    from m3p.models.motion import UnicycleModel
+    from m3p.models.sensor import Detections, LandmarkSensor
+
+    w = world_from_dict(yaml.safe_load(_maze_file().read_text()) | {"lidar": LIDAR, "landmarks": []}, source="maze")
+    lidar, model, motion = LidarSensor(w), ScanModel(w, ScanConfig()), UnicycleModel(w.motion)
+    tracker = MultiHypothesisTracker(motion, LandmarkSensor(w), TrackerConfig(), model)
+    rng = np.random.default_rng(seed)
+    pose = w.sample_free(1, rng=rng, margin=0.2)[0]
+    b = GaussianMixtureBelief(pose[None] + [0.03, -0.02, 0.02], np.diag([0.05, 0.05, 0.05])[None] ** 2,
+                              np.zeros(1), np.zeros(1), np.arange(1))
+    for t in range(150):
+        u = np.array([0.3, 0.4 * math.sin(t / 15)])
+        nxt = motion.sample(pose, u, rng=rng)
+        if w.in_collision(nxt[None], margin=0.05)[0]:
+            u = np.array([0.0, 0.5])
+            nxt = motion.sample(pose, u, rng=rng)
+        pose = nxt
+        b, _ = tracker.step(b, u, Detections.empty(), scan=model.beams(lidar.sample(pose, rng=rng)))
+        e = pose_residual(b.means[0], pose)
+        assert np.hypot(e[0], e[1]) < 0.03 and abs(e[2]) < 0.04, (t, e)

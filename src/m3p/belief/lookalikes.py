@@ -71,9 +71,10 @@ class LookAlikes:
     def __len__(self):
         return self.n_places
 
-    def step(self, tracker, u, dt: float, substeps: int, det):
+    def step(self, tracker, u, dt: float, substeps: int, det, scan=None):
         """Move every look-alike by control u for ``substeps`` sub-steps of ``dt`` s and update it
-        with the scan ``det``, as the agent's belief is; keep what each could not explain of it."""
+        with the scan ``det`` (and the laser's ``scan``, (ranges, angles), where there is one), as
+        the agent's belief is; keep what each could not explain of it."""
         M = len(self.means)
         if M == 0:
             return
@@ -86,7 +87,8 @@ class LookAlikes:
         m, P, lw, bt, _, aux = tracker.step_batch(
             means[:, None], covs[:, None], np.zeros((M, 1)), self.beta[:, None], np.ones((M, 1), dtype=bool),
             np.broadcast_to(u, (M, 2)), np.broadcast_to(det.ids, (M, len(det.ids))),
-            np.broadcast_to(det.z, (M, len(det.ids), 2)), temper=1.0, dt=dt, misses=accounts, finish=False)
+            np.broadcast_to(det.z, (M, len(det.ids), 2)), temper=1.0, dt=dt, misses=accounts, finish=False,
+            scans=None if scan is None else (np.broadcast_to(scan[0], (M, len(scan[0]))), scan[1]))
         self.means, self.covs, self.beta = m[:, 0], P[:, 0], bt[:, 0]
         self.misses = aux["misses"] if tracker.keeps_accounts else None
         self.unexplained[self.scans % WINDOW] = aux["unexplained"][:, 0]
@@ -98,7 +100,7 @@ class LookAlikes:
             c = tracker.cfg
             cfg = replace(c, edge_range=max(c.edge_range, CLOUD_SHIFT), edge_bearing=max(c.edge_bearing, CLOUD_TURN),
                           edge_occlusion=max(c.edge_occlusion, CLOUD_SHIFT))
-            self._tracker = type(tracker)(tracker.motion, tracker.sensor, cfg)
+            self._tracker = type(tracker)(tracker.motion, tracker.sensor, cfg, tracker.scan_model)
         return self._tracker
 
     def margin(self, mean, cov) -> float:

@@ -45,12 +45,14 @@ class StepInfo:
 
 class MultiHypothesisTracker:
     """EKF multi-hypothesis tracking of a Gaussian mixture with the motion model ``motion``, the
-    landmark sensor ``sensor`` and the parameters ``cfg`` (TrackerConfig); stateless between
+    landmark sensor ``sensor`` and the parameters ``cfg`` (TrackerConfig); ``scan_model`` (a
+    :class:`m3p.belief.scan_update.ScanModel`) where the robot has a lidar. Stateless between
     calls, so agents of one world may share it."""
-    def __init__(self, motion, sensor, cfg: TrackerConfig):
+    def __init__(self, motion, sensor, cfg: TrackerConfig, scan_model=None):
         self.motion = motion
         self.sensor = sensor
         self.cfg = cfg
+        self.scan_model = scan_model
         sc = sensor.cfg
         self.log_clutter = libm.log(cfg.clutter_rate / (sc.max_range * 2.0 * sc.half_fov))
         self.map_ids = np.unique(sensor.lm_ids)
@@ -62,22 +64,25 @@ class MultiHypothesisTracker:
 
     # --------------------------------------------------------------- single belief
     def step(self, belief: GaussianMixtureBelief, u, det: Detections, merge: bool = True,
-             temper: float | None = None, dt: float | None = None):
+             temper: float | None = None, dt: float | None = None, scan=None):
         """Predict with control u (2,) held for ``dt`` s (default: the motion model's dt),
-        update with one scan; prune and merge. ``temper``: the exponent on the scan's likelihood (default
-        ``cfg.likelihood_temper``; an agent passes its own, m3p.belief.calibration).
+        update with one scan (``det``, and the laser's ``scan`` (ranges (K,), angles (K,)), from
+        :meth:`ScanModel.beams`, where there is one); prune and merge. ``temper``: the exponent
+        on the scan's likelihood (default ``cfg.likelihood_temper``; an agent passes its own,
+        m3p.belief.calibration).
         Returns (new belief, StepInfo)."""
         M = len(belief)
         misses = None
         if self.keeps_accounts:  # accounts by mode id -> by position
             misses = (belief.misses or MissLedger.empty()).remap(id_to_position_map(belief.ids), self.n_landmarks)
-        if M > STEP_CHUNK:
+        if M > STEP_CHUNK and scan is None:  # (a laser's prior is its matches, never a dense grid)
             means, covs, lw, beta, alive, aux = self._step_chunked(belief, u, det, temper, dt, misses)
         else:
             means, covs, lw, beta, alive, aux = self.step_batch(
                 belief.means[None], belief.covs[None], belief.log_weights[None], belief.beta[None],
                 np.ones((1, M), dtype=bool), np.asarray(u, dtype=float)[None], det.ids[None, :], det.z[None],
-                temper=temper, dt=dt, misses=misses)
+                temper=temper, dt=dt, misses=misses,
+                scans=None if scan is None else (np.asarray(scan[0])[None], scan[1]))
         keep = alive[0]
         info = StepInfo(pruned=belief.ids[~keep].tolist(), n_matched=aux["n_match"][0],
                         n_predicted=aux["n_pred"][0], inconsistent=bool(aux["inconsistent"][0]),
@@ -186,7 +191,7 @@ class MultiHypothesisTracker:
         return m.reshape(means.shape), P.reshape(covs.shape)
 
     def step_batch(self, means, covs, log_w, beta, alive, u, det_ids, det_z, temper: float | None = None,
-                   dt: float | None = None, misses: MissLedger | None = None, finish: bool = True):
+                   dt: float | None = None, misses: MissLedger | None = None, finish: bool = True, scans=None):
         """One predict + update + prune over B independent mixtures (:mod:`m3p.belief.step_kernel`).
 
         means (B, M, 3), covs (B, M, 3, 3), log_w (B, M), beta (B, M), alive (B, M) bool; u
@@ -196,13 +201,33 @@ class MultiHypothesisTracker:
         detections' accounts after this scan (keys over the flat modes b * M + m, as
         ``misses`` gives them before it: :mod:`m3p.belief.misses`). ``finish=False`` returns
         the updated log-weights unnormalised and unpruned (the caller finishes over a larger
-        belief)."""
+        belief). ``scans``: each mixture's laser scan, (ranges (B, K), angles (K,)), after the
+        detections (:meth:`m3p.belief.scan_update.ScanModel.update`: its items count as
+        "unexplained")."""
         dt = self.motion.dt if dt is None else dt
         temper = self.cfg.likelihood_temper if temper is None else temper
         if self._consts is None:
             self._consts = step_kernel.constants(self, POSE_RANGE_REACH, HEADING_MARGIN_CAP, SHIFT_CAP, LOG_2PI)
-        return step_kernel.step(self._consts, means, covs, log_w, beta, alive, u, det_ids, det_z, temper, dt,
-                                misses, finish)
+        out = step_kernel.step(self._consts, means, covs, log_w, beta, alive, u, det_ids, det_z, temper, dt,
+                               misses, finish and scans is None)
+        if scans is None:
+            return out
+        return self._scan_update(*out, scans, temper, finish)
+
+    def _scan_update(self, means, covs, log_w, beta, alive, aux, scans, temper, finish):
+        """step_batch's laser update of the live modes, after the detections' (same returns)."""
+        B, M = log_w.shape
+        live = np.flatnonzero(alive.reshape(-1))
+        m, P, gain, _, items = self.scan_model.update(means.reshape(-1, 3)[live], covs.reshape(-1, 3, 3)[live],
+                                                      live // M, scans[0], scans[1], temper)
+        means, covs, log_w = means.copy(), covs.copy(), log_w.copy()
+        means.reshape(-1, 3)[live], covs.reshape(-1, 3, 3)[live] = m, P
+        log_w.reshape(-1)[live] += gain
+        aux["unexplained"] = aux["unexplained"].copy()
+        aux["unexplained"].reshape(-1)[live] += items
+        if finish:
+            log_w, alive = self._normalise_and_prune(log_w, alive)
+        return means, covs, log_w, beta, alive, aux
 
     def _normalise_and_prune(self, log_w, alive):
         log_w = _log_normalised(log_w)
