@@ -601,7 +601,7 @@ def field_read(field, points):
 
 def scan_match(model, mean, cov, ranges, angles, temper):
     """One mode's update by one scan (m3p.belief.scan_kernel's reference): (mean, cov, log-weight
-    gain, log-likelihood, items)."""
+    gain, log-likelihood, items, returns explained)."""
     c = model.consts
     Pinv = np.linalg.inv(cov)
     ok = (ranges >= c.range_min) & (ranges <= c.range_max)
@@ -637,4 +637,6 @@ def scan_match(model, mean, cov, ranges, angles, temper):
     ll_k = np.where(ok, np.where(through, c.log_rand, ret), np.where(drop, c.log_drop, 0.0))
     dx = pose_residual(x, mean)
     gain = temper * ll_k.sum() - 0.5 * dx @ Pinv @ dx + 0.5 * (np.log(np.linalg.det(P)) - np.log(np.linalg.det(cov)))
-    return x, P, gain, ll_k.sum(), float(through.sum() + drop.sum())
+    far = ok & ~through & (d > c.outlier)
+    explained = ok & ~through & (d <= c.outlier)
+    return x, P, gain, ll_k.sum(), float(through.sum() + drop.sum() + far.sum()), float(explained.sum())

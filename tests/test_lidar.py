@@ -140,7 +140,7 @@ def test_a_mode_near_the_truth_is_matched_to_it_and_outweighs_other_places():
         others = w.sample_free(5, rng=rng)
         means = np.vstack([off, others])
         covs = np.repeat(np.diag([0.01, 0.01, 0.01])[None], 6, axis=0)
-        m, P, gain, ll, items = model.update(means, covs, np.zeros(6, dtype=np.int64), r[None], a, 1.0)
+        m, P, gain, ll, items, _ = model.update(means, covs, np.zeros(6, dtype=np.int64), r[None], a, 1.0)
         err = np.r_[m[0, :2] - truth[:2], math.remainder(m[0, 2] - truth[2], 2 * math.pi)]
         assert np.hypot(*err[:2]) < 0.03 and abs(err[2]) < 0.03, (truth, m[0])
         assert err @ np.linalg.solve(P[0], err) < 25.0  # its covariance covers its error (chi2, 3 dof, far tail)
@@ -163,7 +163,7 @@ def test_the_global_initialization_from_one_scan_holds_the_truth():
     rng = np.random.default_rng(21)
     counts = []
     for truth in w.sample_free(10, rng=rng):  # any pose of the maze, not one
-        b = scan_prior(model, w, sensor.sample(truth, rng=rng), temper=0.3, delta_w=0.01)
+        b = scan_prior(model, w, *model.beams(sensor.sample(truth, rng=rng)), temper=0.3, delta_w=0.01)
         e = pose_residual(b.means, truth)
         d2 = np.einsum("na,nab,nb->n", e, np.linalg.inv(b.covs), e)
         # a mode a few cm from the truth whose covariance covers it (chi2, 3 dof, 99.9%)
@@ -200,3 +200,34 @@ def test_the_tracker_follows_a_driven_robot_by_its_scans_alone(seed):
         b, _ = tracker.step(b, u, Detections.empty(), scan=model.beams(lidar.sample(pose, rng=rng)))
         e = pose_residual(b.means[0], pose)
         assert np.hypot(e[0], e[1]) < 0.03 and abs(e[2]) < 0.04, (t, e)
+
+
+def _lidar_rooms(second_box):
+    """Two closed 3.5 x 3 m rooms side by side, walls only, each with a box: the left one's at
+    (0.6, 0.5), the right one's at ``second_box`` (its lower-left corner), seen by a lidar."""
+    def box(x, y):
+        return [[x, y], [x + 0.4, y], [x + 0.4, y + 0.4], [x, y + 0.4]]
+
+    walls = [[0, 0, 7, 0], [7, 0, 7, 3], [7, 3, 0, 3], [0, 3, 0, 0], [3.5, 0, 3.5, 3]]
+    return world_from_dict({"name": "lidar-rooms", "bounds": [0, 0, 7, 3], "walls": walls,
+                            "obstacles": [box(0.6, 0.5), box(*second_box)], "landmarks": [], "lidar": LIDAR})
+
+
+@pytest.mark.parametrize("seed", range(4))  # a start drawn from either room
+def test_a_lidar_robot_in_two_identical_closed_rooms_says_it_cannot_tell(seed):
+    from m3p.config import Config
+    from m3p.sim import run_episode
+
+    s = run_episode(_lidar_rooms((4.1, 0.5)), Config(max_time=60.0), seed=seed).summary
+    assert not s["localized"] and s["ambiguous"]
+    places = np.array(s["ambiguous_places"])
+    assert (places[:, 0] < 3.5).any() and (places[:, 0] > 3.5).any()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_lidar_robot_localizes_by_its_scans_alone_where_the_rooms_differ(seed):
+    from m3p.config import Config
+    from m3p.sim import run_episode
+
+    s = run_episode(_lidar_rooms((5.0, 2.2)), Config(max_time=60.0), seed=seed).summary
+    assert s["localized"] and s["correct"] and s["certified"] and s["collisions"] == 0

@@ -43,8 +43,11 @@ from .belief.consistency import KidnapDetector
 from .belief.initial import dense_prior
 from .belief.lookalikes import CERTIFIED_NATS, MAX_PLACES, LookAlikes, distinct_places
 from .belief.mixture import GaussianMixtureBelief
+from .belief.scan_init import scan_prior
+from .belief.scan_update import ScanModel
 from .config import Config
 from .models import Detections, LandmarkSensor, UnicycleModel
+from .models.lidar import LaserScan
 from .planning.base import PlanningContext
 from .planning.policy import BumpRecovery
 from .planning.registry import make_planner
@@ -96,7 +99,8 @@ def make_context(world, config: Config, use_cache: bool = True) -> PlanningConte
     """The models, the tracker and the planners' static products for ``world``: build once,
     hand to every agent of that world (``LocalizationAgent(..., context=)``)."""
     motion, sensor = UnicycleModel(world.motion), LandmarkSensor(world)
-    tracker = MultiHypothesisTracker(motion, sensor, config.tracker)
+    scans = ScanModel(world, config.scan, config.detector.p_nominal) if world.lidar is not None else None
+    tracker = MultiHypothesisTracker(motion, sensor, config.tracker, scans)
     return PlanningContext(world, sensor, motion, tracker, config, use_cache)
 
 
@@ -159,6 +163,7 @@ class LocalizationAgent:
         self.phase = INITIALIZING
         self.belief = None
         self.policy = None
+        self._scan = None  # the cycle's laser beams (ranges, angles), where there are any
         self._ids_at_plan = None
         self._planned_ids = None
         self._collision_plan = False  # the current plan was made because a collision was expected
@@ -231,18 +236,21 @@ class LocalizationAgent:
                 on_event(ev)
 
     # ------------------------------------------------------------------ the cycle
-    def step(self, detections, odometry=None, bumped: bool = False) -> Command:
+    def step(self, detections, odometry=None, bumped: bool = False, scan=None) -> Command:
         """One control cycle. ``detections``: what the robot saw during the last cycle, a
         sequence of :class:`Detection` or ``(id, range, bearing)`` (or a
         :class:`m3p.models.Detections`); ids the map does not hold are ignored. ``odometry``:
         ``(v, omega, dt)``, the motion made since the previous call (m/s, rad/s, s, with dt in
         (0, 1]); None means the robot stood still for one cycle of the motion model's dt (the
-        first call). ``bumped``: the bumper fired in that cycle. Returns the :class:`Command`
-        to hold until the next call. Bad arguments raise ValueError and change nothing."""
-        cmd = self.observe(detections, odometry, bumped)
+        first call). ``bumped``: the bumper fired in that cycle. ``scan``: the lidar's latest
+        scan (an :class:`m3p.LaserScan`; its own angles and limits are used), where the world
+        has a lidar. Returns the :class:`Command` to hold until the next call. Bad arguments
+        raise ValueError and change nothing."""
+        cmd = self.observe(detections, odometry, bumped, scan=scan)
         return cmd if cmd is not None else self.decide()
 
-    def observe(self, detections, odometry=None, bumped: bool = False, commanded=None) -> Command | None:
+    def observe(self, detections, odometry=None, bumped: bool = False, commanded=None,
+                scan=None) -> Command | None:
         """The first half of :meth:`step`: update the belief with one cycle's report, choose no
         motion. While initializing (or just reset by the kidnap detector) returns the command
         the initialization needs (stand still, turn in place); else None, and the motion is
@@ -251,10 +259,12 @@ class LocalizationAgent:
         (default: the agent's last command)."""
         det = self._detections(detections)
         u, dt = self._odometry(odometry)
+        laser = self._laser(scan)
         if not isinstance(bumped, (bool, np.bool_)):
             raise ValueError(f"bumped must be True or False, got {bumped!r}")
         if commanded is not None:
             self._last_cmd = self._command(commanded)
+        self._scan = laser  # this cycle's beams (ranges, angles), or None
         self.t += dt
         if self.phase == INITIALIZING:
             return self._initialize(det, u, dt)
@@ -294,6 +304,16 @@ class LocalizationAgent:
         keep = np.isin(ids, self.tracker.map_ids)
         return Detections(ids[keep], z[keep])
 
+    def _laser(self, scan):
+        """The beams the tracker weighs of ``scan`` (ranges, angles), or None."""
+        if scan is None:
+            return None
+        if not isinstance(scan, LaserScan):
+            raise ValueError(f"scan must be an m3p.LaserScan, got {type(scan).__name__}")
+        if self.tracker.scan_model is None:
+            raise ValueError(f"scan: the world {self.world.name!r} has no lidar (its file's lidar: block)")
+        return self.tracker.scan_model.beams(scan)
+
     def _odometry(self, odometry):
         if odometry is None:
             return np.zeros(2), self.motion.dt
@@ -320,7 +340,7 @@ class LocalizationAgent:
         b = self.belief
         for _ in range(n - 1):
             b = self.tracker.predict_belief(b, u, dt=h)
-        return self.tracker.step(b, u, det, temper=temper, dt=h)
+        return self.tracker.step(b, u, det, temper=temper, dt=h, scan=self._scan)
 
     # ------------------------------------------------------------------ phases
     def _initialize(self, det, u, dt) -> Command | None:
@@ -329,14 +349,16 @@ class LocalizationAgent:
         hypothesis) while the modes are too many, too few landmarks were seen, or a heading
         is poorly pinned down. Returns the command, or None once it is done."""
         ic = self.config.init
-        if self.belief is None:
-            self.belief = dense_prior(self.world, ic)
+        fresh = self.belief is None
+        if fresh:
+            self.belief = self._prior(det)
             self._init = _InitState(prior_modes=len(self.belief), history=[len(self.belief)])
             self._event("init_start", prior_modes=len(self.belief))
         s = self._init
-        self.belief, _ = self._advance(u, dt, det, temper=ic.likelihood_temper)
+        if not (fresh and self._scan is not None):  # (a laser's prior is its first scan's matches)
+            self.belief, _ = self._advance(u, dt, det, temper=ic.likelihood_temper)
         self._watch_places(u, dt, det)
-        s.seen += len(det)
+        s.seen += len(det) + (int(np.isfinite(self._scan[0]).sum()) if self._scan is not None else 0)
         if s.settled:
             s.turn += 1
         else:
@@ -357,6 +379,14 @@ class LocalizationAgent:
         self._set_phase()
         return None
 
+    def _prior(self, det) -> GaussianMixtureBelief:
+        """The initialization's first belief: with a laser scan, the poses that explain it
+        (m3p.belief.scan_init); else one mode per free grid position and heading."""
+        if self._scan is None or not np.isfinite(self._scan[0]).any():
+            return dense_prior(self.world, self.config.init)
+        return scan_prior(self.tracker.scan_model, self.world, *self._scan, self.config.init.likelihood_temper,
+                          self.config.tracker.delta_w)
+
     def _watch_places(self, u, dt, det):
         """The look-alike places are the modes of the first belief small enough to track them all
         (the initialization's turn can prune the truth on residuals): from then on they see
@@ -369,7 +399,7 @@ class LocalizationAgent:
     def _step_places(self, u, dt, det):
         """The look-alike places through one cycle, in the belief's sub-steps."""
         n, h = self._substeps(dt)
-        self.lookalikes.step(self.tracker, u, h, n, det)
+        self.lookalikes.step(self.tracker, u, h, n, det, scan=self._scan)
 
     def _unsure(self) -> bool:
         ic, b = self.config.init, self.belief
@@ -475,7 +505,7 @@ class LocalizationAgent:
         ctx = self.context
         places = h.subset(distinct_places(h.means, h.covs, -h.log_weights))  # modes a few mm apart are one place
         stuck = len(places) >= 2 and not views_tell_apart(places, ctx.graph, self.world, self.sensor,
-                                                          ctx.cfg.neighbourhood_radius, ctx.grid)
+                                                          ctx.cfg.neighbourhood_radius, ctx.grid, ctx.lidar)
         if stuck and self.phase != AMBIGUOUS:
             where = [tuple(round(float(v), 3) for v in m) for m in places.means]
             log.warning("t=%.1f s no view of the map tells the %d places apart: ambiguous between %s", self.t,

@@ -26,7 +26,8 @@ class Streams:
     planner: np.random.Generator
     faults: np.random.Generator
     planner_seed: int  # an integer for OMPL's own RNG (seeded once per process)
-    patrol: np.random.Generator  # the localized robot's errands (spawned last: the others unchanged)
+    patrol: np.random.Generator  # the localized robot's errands (spawned after the others: they are unchanged)
+    laser: np.random.Generator  # the lidar's noise (spawned after the errands)
 
 
 def make_streams(seed: int) -> Streams:
@@ -38,4 +39,5 @@ def make_streams(seed: int) -> Streams:
     gens = {name: np.random.Generator(np.random.PCG64(c)) for name, c in zip(STREAM_NAMES, children)}
     planner_seed = int(children[-1].generate_state(1, dtype=np.uint32)[0]) or 1
     patrol = np.random.Generator(np.random.PCG64(ss.spawn(1)[0]))
-    return Streams(planner_seed=planner_seed, patrol=patrol, **gens)
+    laser = np.random.Generator(np.random.PCG64(ss.spawn(1)[0]))
+    return Streams(planner_seed=planner_seed, patrol=patrol, laser=laser, **gens)

@@ -91,7 +91,11 @@ class LookAlikes:
             scans=None if scan is None else (np.broadcast_to(scan[0], (M, len(scan[0]))), scan[1]))
         self.means, self.covs, self.beta = m[:, 0], P[:, 0], bt[:, 0]
         self.misses = aux["misses"] if tracker.keeps_accounts else None
-        self.unexplained[self.scans % WINDOW] = aux["unexplained"][:, 0]
+        un = aux["unexplained"][:, 0]
+        if "scan_items" in aux:  # a laser's items, as the scans that tell the places apart
+            li = aux["scan_items"][:, 0]
+            un = un - li + tracker.scan_model.telling(li, len(scan[0]))
+        self.unexplained[self.scans % WINDOW] = un
         self.scans += 1
 
     def _tolerant(self, tracker):

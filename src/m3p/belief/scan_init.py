@@ -25,14 +25,15 @@ from .mixture import GaussianMixtureBelief
 CANDIDATES = 256  # the coarse score's best local maxima refined (a floor of many look-alikes has more places)
 
 
-def scan_prior(model, world, scan, temper: float, delta_w: float) -> GaussianMixtureBelief:
-    """The modes of the poses that explain ``scan`` (a LaserScan) in ``world``: each a Gaussian
-    from its match, weighed by the scan's evidence tempered by ``temper``; modes lighter than
+def scan_prior(model, world, ranges, angles, temper: float, delta_w: float) -> GaussianMixtureBelief:
+    """The modes of the poses that explain a scan's beams (``ranges`` (K,) m, inf for no
+    return, at ``angles`` (K,) rad: :meth:`ScanModel.beams`) in ``world``: each a Gaussian from
+    its match, weighed by the scan's evidence tempered by ``temper``; modes lighter than
     ``delta_w`` times the heaviest are dropped."""
     cfg = model.cfg
     step, n_turn = float(cfg.init_step), max(1, int(math.ceil(2.0 * math.pi / cfg.init_turn)))
     pts = _free_grid(world, step)
-    ranges, angles = model.beams(scan)
+    ranges, angles = np.asarray(ranges, dtype=float), np.asarray(angles, dtype=float)
     if len(pts) == 0 or not np.isfinite(ranges).any():
         return GaussianMixtureBelief.uniform(np.zeros((0, 3)), np.eye(3))
     ths = -math.pi + (np.arange(n_turn) + 0.5) * (2.0 * math.pi / n_turn)
@@ -42,8 +43,8 @@ def scan_prior(model, world, scan, temper: float, delta_w: float) -> GaussianMix
     cand = _local_maxima(score, pts, step)
     means = np.column_stack([pts[cand[:, 0]], ths[cand[:, 1]]])
     covs = np.repeat(np.diag([step ** 2, step ** 2, turn ** 2])[None], len(means), axis=0)
-    m, P, gain, _, _ = model.update(means, covs, np.zeros(len(means), dtype=np.int64), ranges[None], angles, temper)
-    m, P, gain, _, _ = model.update(m, P, np.zeros(len(m), dtype=np.int64), ranges[None], angles, temper)
+    m, P, gain, *_ = model.update(means, covs, np.zeros(len(means), dtype=np.int64), ranges[None], angles, temper)
+    m, P, gain, *_ = model.update(m, P, np.zeros(len(m), dtype=np.int64), ranges[None], angles, temper)
     keep = np.flatnonzero(gain >= gain.max() + math.log(delta_w))
     keep = keep[distinct_places(m[keep], P[keep], -gain[keep])]
     return GaussianMixtureBelief(m[keep], P[keep], gain[keep] - gain[keep].max(), np.zeros(len(keep)),

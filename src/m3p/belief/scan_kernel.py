@@ -9,8 +9,10 @@ half the log ratio of the covariances' determinants. The log-likelihood of a ret
 likelihood field (a Gaussian of its distance to the nearest wall, mixed with a uniform share
 z_rand), except where the beam reaches beyond the wall the matched pose expects (ray cast at the
 match): it has seen through that wall, and is only a random return; a beam that returns nothing
-where the pose expects a wall within range is a dropout. Those two are the scan's items against
-the mode: what tells two look-alike poses apart, not how well either fits.
+where the pose expects a wall within range is a dropout. Those two, and a return farther than
+``outlier`` from every wall (a wall where the pose expects free space, or an unmapped thing), are
+the scan's items against the mode: what tells two look-alike poses apart, not how well either
+fits; the other returns are the ones it explains.
 """
 
 from __future__ import annotations
@@ -41,17 +43,17 @@ class ScanConstants(NamedTuple):
 
 
 def match_block(a, b, means, covs, mix, ranges, angles, c, temper, field, edges, out_m, out_P, out_dlw, out_ll,
-                out_items):
+                out_items, out_explained):
     """Modes a..b-1 of the batch into the outputs (see the module's docstring)."""
     fd, fx0, fy0, fres, fcap = field
     ex0, ey0, ecell, enx, eny, estart, eidx, esegs = edges
     _match(a, b, means, covs, mix, ranges, angles, c, temper, fd, fx0, fy0, fres, fcap, ex0, ey0, ecell, enx, eny,
-           estart, eidx, esegs, out_m, out_P, out_dlw, out_ll, out_items)
+           estart, eidx, esegs, out_m, out_P, out_dlw, out_ll, out_items, out_explained)
 
 
 @njit(nogil=True)
 def _match(a, b, means, covs, mix, ranges, angles, c, temper, fd, fx0, fy0, fres, fcap, ex0, ey0, ecell, enx, eny,
-           estart, eidx, esegs, out_m, out_P, out_dlw, out_ll, out_items):
+           estart, eidx, esegs, out_m, out_P, out_dlw, out_ll, out_items, out_explained):
     K = angles.shape[0]
     H, g, x, Pinv = np.empty((3, 3)), np.empty(3), np.empty(3), np.empty((3, 3))
     for f in range(a, b):
@@ -70,12 +72,13 @@ def _match(a, b, means, covs, mix, ranges, angles, c, temper, fd, fx0, fy0, fres
         P = np.linalg.inv(H)
         out_P[f] = 0.5 * (P + P.T)
         out_m[f] = x
-        ll, items = 0.0, 0.0
+        ll, items, explained = 0.0, 0.0, 0.0
         for k in range(K):
             lk, it = _beam_loglik(x, ranges[s, k], angles[k], c, fd, fx0, fy0, fres, fcap, ex0, ey0, ecell, enx, eny,
                                   estart, eidx, esegs)
             ll += lk
-            items += it
+            items += max(it, 0.0)
+            explained += 1.0 if it < 0.0 else 0.0
         d0, d1, d2 = x[0] - means[f, 0], x[1] - means[f, 1], wrap_scalar(x[2] - means[f, 2])
         maha = 0.0
         for i in range(3):
@@ -87,6 +90,7 @@ def _match(a, b, means, covs, mix, ranges, angles, c, temper, fd, fx0, fy0, fres
         out_dlw[f] = temper * ll - 0.5 * maha + 0.5 * logdet
         out_ll[f] = ll
         out_items[f] = items
+        out_explained[f] = explained
 
 
 @njit(nogil=True)
@@ -123,7 +127,8 @@ def _normal_equations(x, mu, Pinv, r, angles, c, temper, fd, fx0, fy0, fres, fca
 @njit(nogil=True)
 def _beam_loglik(x, rk, ak, c, fd, fx0, fy0, fres, fcap, ex0, ey0, ecell, enx, eny, estart, eidx, esegs):
     """One beam's log-likelihood at the pose x, and 1 where it counts against the pose (it sees
-    through a wall the pose expects, or returns nothing where the pose expects one)."""
+    through a wall the pose expects, returns nothing where the pose expects one, or returns from
+    farther than ``outlier`` from every wall), -1 where the pose explains its return, 0 else."""
     expect = _cast_one(x[0], x[1], x[2] + ak, c.range_max, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
     if not (rk >= c.range_min and rk <= c.range_max):
         if expect < c.range_max - c.through:
@@ -135,7 +140,7 @@ def _beam_loglik(x, rk, ak, c, fd, fx0, fy0, fres, fcap, ex0, ey0, ecell, enx, e
     d, _, _ = read_one(x[0] + rk * cs, x[1] + rk * sn, fd, fx0, fy0, fres, fcap)
     hit = c.log_hit_norm - 0.5 * d * d / c.hit_var
     m = max(hit, c.log_rand)
-    return m + math.log(math.exp(hit - m) + math.exp(c.log_rand - m)), 0.0
+    return m + math.log(math.exp(hit - m) + math.exp(c.log_rand - m)), (1.0 if d > c.outlier else -1.0)
 
 
 def constants(cfg, lidar) -> ScanConstants:

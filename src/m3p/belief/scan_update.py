@@ -3,22 +3,35 @@ its items against it counted (m3p.belief.scan_kernel, batched over modes and mix
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..jit import blocks_in_threads
 from ..models.distance_field import DistanceField
-from ..models.lidar import LaserScan
+from ..models.lidar import LaserScan, spread
 from ..models.raycast_kernel import EdgeGrid
 from . import scan_kernel
+from .lookalikes import CERTIFIED_NATS
+
+
+# a scan's items (beams that see through a wall, miss one or return from free space) are many,
+# and one pose error shows in several: a mode is charged one telling item for every this share of
+# the beams (3 at least) by which its items exceed the best-explaining mode's at that scan, so that
+# look-alikes whose scans differ only at a corner's edge are never told apart by them
+SCAN_TELLS = 0.05
 
 
 class ScanModel:
-    """The world's lidar (its LidarConfig) weighed as ``cfg`` (a ScanConfig) says."""
+    """The world's lidar (its LidarConfig) weighed as ``cfg`` (a ScanConfig) says; ``p_nominal``
+    the share of items a mode at the truth still has (DetectorConfig's), which sets how many
+    telling items certify (:attr:`tell_units`)."""
 
-    def __init__(self, world, cfg):
+    def __init__(self, world, cfg, p_nominal: float = 0.25):
         if world.lidar is None:
             raise ValueError(f"{world.name}: the world has no lidar")
         self.cfg, self.lidar = cfg, world.lidar
+        self.tell_units = math.ceil(CERTIFIED_NATS / math.log((1.0 - p_nominal) / p_nominal))
         self.edges = EdgeGrid(world.occluders, world.bounds)
         self.field = DistanceField(world.occluders, world.bounds, cap=2.0 * cfg.outlier_dist)
         self.consts = scan_kernel.constants(cfg, world.lidar)
@@ -26,23 +39,28 @@ class ScanModel:
     def beams(self, scan: LaserScan):
         """(ranges (K,), angles (K,)): at most ``max_beams`` of the scan's beams, evenly spread
         over it, with inf for no return."""
-        n = len(scan)
-        idx = np.unique(np.linspace(0, n - 1, min(n, int(self.cfg.max_beams))).round().astype(np.int64)) if n else \
-            np.zeros(0, dtype=np.int64)
+        idx = spread(len(scan), self.cfg.max_beams)
         r = np.where(scan.valid, scan.ranges, np.inf)
         return r[idx], scan.angles[idx]
+
+    @staticmethod
+    def telling(items, beams: int) -> np.ndarray:
+        """(..., M) the telling items of modes whose scans' items are ``items`` (..., M), each
+        row one scan of ``beams`` beams (see SCAN_TELLS)."""
+        best = np.min(items, axis=-1, keepdims=True, initial=np.inf, where=np.isfinite(items))
+        return np.floor(np.maximum(items - best, 0.0) / max(3.0, SCAN_TELLS * beams))
 
     def update(self, means, covs, mix, ranges, angles, temper: float):
         """Modes (F, 3), (F, 3, 3) of mixtures ``mix`` (F,), each updated by its mixture's scan
         ``ranges`` (B, K) at ``angles`` (K,): (means, covs, (F,) log-weight gains, (F,) the scans'
-        log-likelihoods at the matches, (F,) the items against each mode)."""
+        log-likelihoods at the matches, (F,) the items against each mode, (F,) the returns it explains)."""
         means = np.ascontiguousarray(means, dtype=float).reshape(-1, 3)
         covs = np.ascontiguousarray(covs, dtype=float).reshape(-1, 3, 3)
         mix = np.ascontiguousarray(mix, dtype=np.int64)
         ranges = np.ascontiguousarray(ranges, dtype=float).reshape(-1, len(angles))
         angles = np.ascontiguousarray(angles, dtype=float)
         F = len(means)
-        out = (np.empty((F, 3)), np.empty((F, 3, 3)), np.empty(F), np.empty(F), np.empty(F))
+        out = (np.empty((F, 3)), np.empty((F, 3, 3)), np.empty(F), np.empty(F), np.empty(F), np.empty(F))
         f, e = self.field, self.edges
         field = (f.d, f.x0, f.y0, f.resolution, f.cap)
         edges = (e.x0, e.y0, e.cell, e.nx, e.ny, e.start, e.idx, e.segs)

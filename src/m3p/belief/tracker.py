@@ -218,13 +218,17 @@ class MultiHypothesisTracker:
         """step_batch's laser update of the live modes, after the detections' (same returns)."""
         B, M = log_w.shape
         live = np.flatnonzero(alive.reshape(-1))
-        m, P, gain, _, items = self.scan_model.update(means.reshape(-1, 3)[live], covs.reshape(-1, 3, 3)[live],
+        m, P, gain, _, items, explained = self.scan_model.update(means.reshape(-1, 3)[live], covs.reshape(-1, 3, 3)[live],
                                                       live // M, scans[0], scans[1], temper)
         means, covs, log_w = means.copy(), covs.copy(), log_w.copy()
         means.reshape(-1, 3)[live], covs.reshape(-1, 3, 3)[live] = m, P
         log_w.reshape(-1)[live] += gain
         aux["unexplained"] = aux["unexplained"].copy()
         aux["unexplained"].reshape(-1)[live] += items
+        aux["scan_items"] = np.zeros((B, M))  # the laser's share of them
+        aux["scan_items"].reshape(-1)[live] = items
+        aux["n_match"] = aux["n_match"].copy()  # the returns a mode explains are its matches (the kidnap detector's)
+        aux["n_match"].reshape(-1)[live] += explained.astype(aux["n_match"].dtype)
         if finish:
             log_w, alive = self._normalise_and_prune(log_w, alive)
         return means, covs, log_w, beta, alive, aux

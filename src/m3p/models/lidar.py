@@ -66,17 +66,28 @@ class LaserScan:
         return LaserScan(ranges, cfg.angle_min, cfg.angle_increment, cfg.range_min, cfg.range_max)
 
 
+def spread(n: int, k: int) -> np.ndarray:
+    """(min(n, k),) indices of k of n beams, evenly spread over them (both ends kept)."""
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.unique(np.linspace(0, n - 1, min(n, int(k))).round().astype(np.int64))
+
+
 class LidarSensor:
     """The lidar of ``world`` (its ``lidar``, a LidarConfig): expected ranges by ray casting on
-    the world's edges; ``noise_scale`` scales the noise of :meth:`sample` (the true robot's faults)."""
+    the world's edges; ``noise_scale`` scales the noise of :meth:`sample` (the true robot's faults);
+    ``max_beams``: its :attr:`angles` are that many of the lidar's beams, evenly spread (the
+    beams a scan is weighed by, for the planner's expected scans)."""
 
-    def __init__(self, world, noise_scale: float = 1.0):
+    def __init__(self, world, noise_scale: float = 1.0, max_beams: int | None = None):
         if world.lidar is None:
             raise ValueError(f"{world.name}: the world has no lidar")
         self.world, self.cfg = world, world.lidar
         self.noise_scale = float(noise_scale)
         self.grid = EdgeGrid(world.occluders, world.bounds)
         self.angles = self.cfg.angle_min + np.arange(int(self.cfg.beams)) * self.cfg.angle_increment
+        if max_beams is not None:
+            self.angles = self.angles[spread(len(self.angles), max_beams)]
 
     def ranges(self, poses, angles=None) -> np.ndarray:
         """(N, K) the distance (m) from each pose (N, 3) along each beam (``angles`` (K,) rad in

@@ -26,18 +26,23 @@ EDGE_BEARING = np.radians(3.0)
 EDGE_SHIFT = 0.03  # m, sideways test points for occlusion
 FIRST_ROWS = 4  # other modes looked at first, for every candidate, before any is set aside
 SURE_MARGIN = 1e-9  # a partial sum of weights is trusted to this (it is exact to about 1e-15)
+SCAN_APART = 0.3  # m: a beam whose expected range differs this much between two poses tells them apart
+# the share of the beams that must: a view a scan certifies at once (m3p.belief.scan_update's
+# telling items: 3 beams an item, 5 items)
+SCAN_APART_BEAMS = 0.25
 
 
-def expected_confusion(belief, i, poses, id_values, world, sensor):
+def expected_confusion(belief, i, poses, id_values, world, sensor, lidar=None):
     """(n,) for candidate target poses of mode i (n, 3): the total weight of the other modes
-    that the target would not tell apart from i."""
-    cf = _Confusion(belief, np.full(len(poses), i), poses, id_values, world, sensor)
+    that the target would not tell apart from i (by the ids in view, and where ``lidar`` (a
+    LidarSensor) is given, by the expected scans)."""
+    cf = _Confusion(belief, np.full(len(poses), i), poses, id_values, world, sensor, lidar)
     cols = np.arange(len(poses))
     cf.visit(cols, 0, cf.R)
     return cf.confusion(i, cols)
 
 
-def ranked_confusion(belief, modes, poses, id_values, world, sensor, alg2, dist, k):
+def ranked_confusion(belief, modes, poses, id_values, world, sensor, alg2, dist, k, lidar=None):
     """[conf (n_p,)] for the candidates ``poses[p]`` (n_p, 3) of mode ``modes[p]`` with their
     Alg. 2 weights ``alg2[p]`` and distances ``dist[p]``: :func:`expected_confusion` to the bit
     where a candidate may rank among the first ``k``, +inf where it surely does not (so the
@@ -47,7 +52,7 @@ def ranked_confusion(belief, modes, poses, id_values, world, sensor, alg2, dist,
     sizes = [len(p) for p in poses]
     starts = np.concatenate([[0], np.cumsum(sizes)])
     mode_of = np.repeat(np.asarray(modes, dtype=np.int64), sizes)
-    cf = _Confusion(belief, mode_of, np.concatenate(poses), id_values, world, sensor)
+    cf = _Confusion(belief, mode_of, np.concatenate(poses), id_values, world, sensor, lidar)
     a2, dd = np.concatenate(alg2), np.concatenate(dist)
     total = belief.weights.sum() - belief.weights[mode_of]
     probs = [np.arange(starts[p], starts[p + 1]) for p in range(len(poses))]
@@ -96,7 +101,7 @@ class _Confusion:
     of rows are visited for sets of candidates; ``same[r, g]``, ``partial[g]`` (the weight of
     the confused modes among rows visited) and ``seen[g]`` (rows visited: always a prefix)."""
 
-    def __init__(self, belief, mode_of, poses, id_values, world, sensor):
+    def __init__(self, belief, mode_of, poses, id_values, world, sensor, lidar=None):
         M = len(belief)
         self.belief, self.mode_of, self.R = belief, mode_of, M - 1
         w = belief.weights
@@ -105,6 +110,8 @@ class _Confusion:
         self.rel = se2_between(belief.means[mode_of], poses)  # (G, 3) motion in the mode's frame
         self.id_values, self.world, self.sensor = id_values, world, sensor
         self.sure, self.may = _views(sensor, poses, id_values)  # sorted keys pose * I + id column
+        self.lidar = lidar
+        self.scans = lidar.ranges(poses) if lidar is not None else None  # (G, K) the expected ranges
         G = len(poses)
         self.same = np.ones((self.R, G), dtype=bool)
         self.partial = np.zeros(G)
@@ -136,7 +143,18 @@ class _Confusion:
         apart[q[~_holds(may_i, (q % n) * I + sure_j % I)]] = True
         q = (np.arange(reps)[:, None] * n + sure_i[None, :] // I).ravel()  # and the other way round
         apart[q[~_holds(may_j, q * I + np.tile(sure_i % I, reps))]] = True
+        if self.lidar is not None:
+            apart |= scans_differ(self.scans[np.tile(cols, reps)], self.lidar.ranges(flat), self.lidar.cfg.range_max)
         return (~apart & ~self.world.in_collision(flat)).reshape(reps, n)
+
+
+def scans_differ(a, b, range_max: float) -> np.ndarray:
+    """(N,) whether expected scans a and b (N, K) tell their poses apart: at least
+    ``SCAN_APART_BEAMS`` of the beams (and 3) differ by ``SCAN_APART`` m or more (inf, no
+    return, counting as range_max), so that two poses a few mm or mrad apart, whose scans differ
+    at a corner's edge, are not told apart."""
+    d = np.abs(np.minimum(a, range_max) - np.minimum(b, range_max)) >= SCAN_APART
+    return d.sum(axis=1) >= max(3, SCAN_APART_BEAMS * a.shape[1])
 
 
 def _views(sensor, poses, id_values):

@@ -45,11 +45,14 @@ def weight_entropy(w):
 def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, world, *,
                         horizon_steps: int, c_fail: float, time_weight: float,
                         objective: str = "gain", rate_offset: float = 1.0,
-                        wall_cap: float | None = None, share: bool = True, temper: float | None = None) -> Evaluation:
+                        wall_cap: float | None = None, share: bool = True, temper: float | None = None,
+                        lidar=None) -> Evaluation:
     """cand_modes (C,) mode index of each candidate; paths a PathSet with C rows. The rollouts
     stop at ``horizon_steps`` (so runs repeat); ``wall_cap`` (s) is a safety cap only: past it
     the rollouts end where they are and are scored as they stand (reported in ``truncated``).
     ``temper``: the exponent on the rollouts' scans, the agent's (default the tracker's configuration).
+    ``lidar``: the robot's LidarSensor: each truth's noise-free laser scan at its beams updates
+    the mixture too (the tracker's scan model weighs it).
 
     ``objective`` "gain" is the paper's: expected modes removed minus c_fail / T, minus
     ``time_weight`` per expected second; "entropy_rate" (:func:`objective_score`) the expected
@@ -68,7 +71,7 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     B = C * M
     cand_of = np.repeat(np.arange(C), M)  # rollout b = (candidate c, truth j)
     own = np.asarray(cand_modes)[cand_of]
-    st = _Shared(belief, tracker, world, M, share, temper)
+    st = _Shared(belief, tracker, world, M, share, temper, lidar)
     slot = np.tile(np.arange(M), C)  # the shared mixture each rollout is in: one per truth at first
     alive = np.ones((B, M), dtype=bool)
     log_w = np.broadcast_to(belief.log_weights, (B, M)).copy()
@@ -101,8 +104,11 @@ class _Shared:
     so far: means (S, M, 3), covs, log_w, beta, alive, the truth's pose (S, 3) and the accounts
     of negative information (over flat modes s * M + m)."""
 
-    def __init__(self, belief, tracker, world, M, share=True, temper=None):
-        self.M, self.share, self.temper = M, share, temper
+    def __init__(self, belief, tracker, world, M, share=True, temper=None, lidar=None):
+        self.M, self.share, self.temper, self.lidar = M, share, temper, lidar
+        # a laser's rollouts remove a mode on the items that tell it apart (as the certificate
+        # does, m3p.belief.lookalikes), not on the residuals of its match
+        self.told = np.zeros((M, M)) if lidar is not None else None
         self.means, self.covs = belief.means[None].repeat(M, 0), belief.covs[None].repeat(M, 0)
         self.log_w = np.broadcast_to(belief.log_weights, (M, M)).copy()
         self.beta = np.broadcast_to(belief.beta, (M, M)).copy()
@@ -133,13 +139,29 @@ class _Shared:
         hit = world.clearance(truth) < self.need[root]
         ids, z = sensor.observe_batch(truth)
         sub = None if self.misses is None else self.misses.take(src, self.M, self.L)
+        scans = None if self.lidar is None else (self.lidar.ranges(truth), self.lidar.angles)
         m, P, lw, bt, al, aux = tracker.step_batch(self.means[src], self.covs[src], self.log_w[src], self.beta[src],
-                                                   self.alive[src], ug, ids, z, misses=sub, temper=self.temper)
+                                                   self.alive[src], ug, ids, z, misses=sub, temper=self.temper,
+                                                   scans=scans, finish=scans is None)
+        if scans is not None:
+            lw, al = self._tell(tracker, src, root, lw, al, aux["scan_items"], len(scans[1]))
         self.means, self.covs, self.log_w, self.beta, self.alive, self.truth = m, P, lw, bt, al, truth
         self.root = root
         if self.misses is not None:
             self.misses = aux["misses"]
         return inv, hit[inv], al[inv]
+
+
+    def _tell(self, tracker, src, root, lw, al, items, beams):
+        """The laser's rollouts: each mixture's telling items added up, a mode removed once they
+        reach the scan model's ``tell_units``; the weights normalised over the rest."""
+        items = np.where(al, items, np.inf)
+        self.told = self.told[src] + np.where(al, tracker.scan_model.telling(items, beams), 0.0)
+        al = al & (self.told < tracker.scan_model.tell_units)
+        al[np.arange(len(src)), root] = True  # (the truth's own mode explains its noise-free scan)
+        lw = np.where(al, lw, -np.inf)
+        top = lw.max(axis=1, keepdims=True)
+        return lw - (top + np.log(np.exp(lw - top).sum(axis=1, keepdims=True))), al
 
 
 def same_history(groups, u):

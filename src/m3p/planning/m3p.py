@@ -100,7 +100,7 @@ class M3PPlanner(SafePlanner):
         wide = len(belief) > cfg.max_planning_modes
         full, belief = belief, _heaviest(belief, cfg.max_planning_modes)
         targets = select_targets(belief, ctx.graph, ctx.world, ctx.sensor, cfg.neighbourhood_radius,
-                                 per_mode=cfg.max_targets_per_mode)
+                                 per_mode=cfg.max_targets_per_mode, lidar=ctx.lidar)
         cands = []
         for i, (tl, mode_paths) in enumerate(zip(targets, self._paths(belief, targets, rng))):
             for tg, path in zip(tl, mode_paths):
@@ -119,8 +119,11 @@ class M3PPlanner(SafePlanner):
         kw = dict(horizon_steps=ctx.horizon_steps, c_fail=cfg.c_fail, time_weight=cfg.time_weight,
                   objective=cfg.objective, rate_offset=cfg.rate_offset, temper=temper)
         modes = np.array([c.mode for c in cands])
+        if ctx.lidar is not None:
+            kw["lidar"] = ctx.lidar
         args = (belief, modes, paths, ctx.controller, ctx.tracker, ctx.sensor, ctx.world)
-        estimated = len(cands) * len(belief) ** 2 > cfg.exact_rollout_limit
+        # (the counting estimate compares the ids in view: a laser's scans need the rollouts)
+        estimated = len(cands) * len(belief) ** 2 > cfg.exact_rollout_limit and ctx.lidar is None
         if estimated:
             ev = estimate_candidates(*args, **kw)
         else:

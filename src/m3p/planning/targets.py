@@ -34,10 +34,11 @@ class Target:
 
 
 def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 1, shortlist: int = 300,
-                   regions=None):
+                   regions=None, lidar=None):
     """Targets for every mode of the belief: a list (per mode) of up to ``per_mode`` Targets.
     ``regions``: (graph nodes' (N,), modes' (M,)) connected free regions, where a mode's targets
-    must lie in its own (:meth:`m3p.planning.paths.FreeGrid.components`)."""
+    must lie in its own (:meth:`m3p.planning.paths.FreeGrid.components`). ``lidar``: the
+    robot's LidarSensor, whose expected scans tell modes apart too."""
     M = len(belief)
     w = belief.weights
     diag = float(np.hypot(world.bounds[2] - world.bounds[0], world.bounds[3] - world.bounds[1]))
@@ -55,7 +56,7 @@ def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 
         still = [i for i in pending if len(hoods[i]) == 0]
         short = [(i,) + _shortlist(graph, hoods[i], C, i, belief.means[i], shortlist) for i in pending if len(hoods[i])]
         confs = ranked_confusion(belief, [s[0] for s in short], [graph.nodes[s[1]] for s in short], graph.id_values,
-                                 world, sensor, [s[2] for s in short], [s[3] for s in short], per_mode)
+                                 world, sensor, [s[2] for s in short], [s[3] for s in short], per_mode, lidar)
         for (i, cand, alg2, dist), conf in zip(short, confs):
             told_none = conf >= float(w.sum() - w[i]) - 1e-12
             if told_none.all() and R < diag:
@@ -88,7 +89,7 @@ def _shortlist(graph, cand, C, i, mu, shortlist):
     return cand[order], alg2[order], dist[order]
 
 
-def views_tell_apart(belief, graph, world, sensor, radius: float, grid) -> bool:
+def views_tell_apart(belief, graph, world, sensor, radius: float, grid, lidar=None) -> bool:
     """Whether some node of the uniqueness graph that a mode of ``belief`` can reach (on the free
     ``grid``) is expected to tell it apart from another mode (the target's confusion below the
     other modes' weight): False where the map offers no view that could (two identical closed
@@ -97,5 +98,5 @@ def views_tell_apart(belief, graph, world, sensor, radius: float, grid) -> bool:
         return False
     w = belief.weights
     regions = (grid.components(graph.nodes), grid.components(belief.means))
-    targets = select_targets(belief, graph, world, sensor, radius, per_mode=1, regions=regions)
+    targets = select_targets(belief, graph, world, sensor, radius, per_mode=1, regions=regions, lidar=lidar)
     return any(t.confusion < float(w.sum() - w[i]) - 1e-12 for i, tl in enumerate(targets) for t in tl)

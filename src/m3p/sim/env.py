@@ -20,6 +20,7 @@ import numpy as np
 from ..config import PlannerConfig
 from ..errors import ConfigError
 from ..models import Detections, LandmarkSensor, UnicycleModel
+from ..models.lidar import LidarSensor
 from ..rng import make_streams
 from ..world.loader import check_pose
 from .robot import TrueRobot
@@ -42,7 +43,8 @@ class SimEnv:
     with ``start_clearance`` unless ``true_pose`` is given), the motion and sensor noise. The
     faults act on the true robot only: ``p_miss`` (each visible landmark missed),
     ``false_positive_rate`` (Poisson spurious detections per scan), ``noise_scale`` (true
-    noise = this times the modelled). ``kidnap_at`` (s) carries the robot to ``kidnap_to``."""
+    noise = this times the modelled). ``kidnap_at`` (s) carries the robot to ``kidnap_to``. A
+    world with a lidar gives a scan each cycle too (:attr:`last_scan`)."""
 
     def __init__(self, world, seed: int = 0, *, true_pose=None, p_miss: float = 0.0,
                  false_positive_rate: float = 0.0, noise_scale: float = 1.0, kidnap_at: float | None = None,
@@ -64,6 +66,8 @@ class SimEnv:
         self.kidnap_at, self.kidnap_to = kidnap_at, kidnap_to
         self._motion = UnicycleModel(world.motion, noise_scale=noise_scale)
         self._sensor = LandmarkSensor(world).with_noise_scale(noise_scale)
+        self._lidar = LidarSensor(world, noise_scale=noise_scale) if world.lidar is not None else None
+        self.last_scan = None  # the lidar's latest scan (a LaserScan), None without a lidar
         self.dt = world.motion.dt
         self.robot = None
 
@@ -80,11 +84,13 @@ class SimEnv:
         else:
             start = self.world.sample_free(1, rng=streams.start, margin=self.start_clearance)[0]
         self.robot = TrueRobot(self.world, self._motion, self._sensor, start, streams,
-                               p_miss=self.faults["p_miss"], false_positive_rate=self.faults["false_positive_rate"])
+                               p_miss=self.faults["p_miss"], false_positive_rate=self.faults["false_positive_rate"],
+                               lidar=self._lidar)
         self.start = start.copy()
         self.t = self.dt
         self.kidnapped_at = None
         self.last = self.robot.scan()
+        self.last_scan = self.robot.laser()
         self.last_u, self.last_bumped, self.last_travel, self.last_kidnapped = np.zeros(2), False, 0.0, False
         return self.last
 
@@ -110,5 +116,6 @@ class SimEnv:
         self.last_u, self.last_bumped, self.last_travel = u, hit, travelled
         self.t += self.dt
         self.last = self.robot.scan()
+        self.last_scan = self.robot.laser()
         odom = (0.0, 0.0, self.dt) if hit else (float(u[0]), float(u[1]), self.dt)
         return self.last, odom, hit

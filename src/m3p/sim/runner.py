@@ -80,7 +80,7 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
     made = []  # every Decision of the agent's planner, as it plans
     agent.subscribe(on_event=rec.pending.append, on_decision=made.append)
     det = env.reset()
-    cmd = agent.step(det)
+    cmd = agent.step(det, scan=env.last_scan)
     rec.after_step(det)
     n_executed = len(made)
     while not rec.finished(opt.kidnap_at) and env.t < cfg.max_time - 1e-9:
@@ -88,7 +88,7 @@ def run_episode(world, config: Config | None = None, seed: int = 0, options: Epi
         det, odom, bumped = env.step(cmd)
         rec.after_move(issued_while_initializing)
         n_executed = len(made)  # the plans made so far have been acted on
-        cmd = agent.step(det, odom, bumped)
+        cmd = agent.step(det, odom, bumped, scan=env.last_scan)
         rec.after_step(det)
     decisions = made[:n_executed]  # a plan made at the last scan was never executed
     summary = rec.summary(world, opt, seed, decisions, time.perf_counter() - wall0)
