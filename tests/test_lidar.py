@@ -231,3 +231,19 @@ def test_a_lidar_robot_localizes_by_its_scans_alone_where_the_rooms_differ(seed)
 
     s = run_episode(_lidar_rooms((5.0, 2.2)), Config(max_time=60.0), seed=seed).summary
     assert s["localized"] and s["correct"] and s["certified"] and s["collisions"] == 0
+
+
+def test_generated_rooms_for_a_lidar_robot_put_a_post_where_each_unique_marker_was(tmp_path):
+    import subprocess
+    import sys
+
+    from m3p.world.generate import rooms_world
+
+    out = tmp_path / "r.yaml"
+    subprocess.run([sys.executable, "-m", "m3p.cli", "world", "rooms", "--rows", "2", "--cols", "3", "--lidar",
+                    "--out", str(out)], check=True, capture_output=True)
+    w = load_world(out)
+    unique = [lm for lm in rooms_world(2, 3, seed=0)["landmarks"] if lm["id"] >= 100]
+    assert w.lidar is not None and len(w.landmark_ids) == 0 and len(w.obstacles) == len(unique) >= 2
+    for lm, post in zip(unique, w.obstacles):  # each post stands in front of its marker, clear of the wall
+        assert 0.1 < np.hypot(*(post.mean(axis=0) - [lm["x"], lm["y"]])) < 0.2

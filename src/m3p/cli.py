@@ -228,6 +228,8 @@ def build_parser():
                        help="write the walls as a ROS map_server map (OUT_map.pgm, OUT_map.yaml) with 10 cm walls "
                             "and facing markers, and a world file that names it")
     rooms.add_argument("--resolution", type=float, default=0.05, help="m per map cell with --map (default 0.05)")
+    rooms.add_argument("--lidar", action="store_true",
+                       help="a robot with a 270-degree lidar and no markers: a post stands where each unique marker was")
     f = sub.add_parser("perf", help="speed benchmarks (medians), as JSON with --json")
     f.add_argument("--json", action="store_true", help="print the figures as one JSON line")
     f.add_argument("--repeats", type=int, default=3, help="repeats per figure, the median is printed (default 3)")
@@ -366,7 +368,7 @@ def _dispatch(args):
 
 
 def _generate_world(args):
-    from .world.generate import rooms_world, write_map_world, write_world
+    from .world.generate import rooms_world, with_lidar, write_map_world, write_world
 
     if not (1 <= args.rows <= 20 and 1 <= args.cols <= 20):
         raise ConfigError("--rows and --cols: must be between 1 and 20")
@@ -379,6 +381,8 @@ def _generate_world(args):
     d = rooms_world(args.rows, args.cols, seed=args.seed, scale=args.scale, wall=wall)
     if args.scale != 1.0:
         d["sensor"] = {"max_range": round(1.61 * args.scale, 3)}
+    if args.lidar:
+        d = with_lidar(d, args.scale)
     written = write_map_world(d, out, args.resolution, wall) if args.map else (write_world(d, out) or [out])
     print("wrote " + ", ".join(map(str, written)))
     return 0

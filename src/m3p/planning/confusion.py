@@ -27,9 +27,7 @@ EDGE_SHIFT = 0.03  # m, sideways test points for occlusion
 FIRST_ROWS = 4  # other modes looked at first, for every candidate, before any is set aside
 SURE_MARGIN = 1e-9  # a partial sum of weights is trusted to this (it is exact to about 1e-15)
 SCAN_APART = 0.3  # m: a beam whose expected range differs this much between two poses tells them apart
-# the share of the beams that must: a view a scan certifies at once (m3p.belief.scan_update's
-# telling items: 3 beams an item, 5 items)
-SCAN_APART_BEAMS = 0.25
+SCAN_APART_BEAMS = 0.05  # the share of the beams (3 at least) that must: a telling item a scan
 
 
 def expected_confusion(belief, i, poses, id_values, world, sensor, lidar=None):

@@ -116,6 +116,29 @@ def rooms_world(rows: int, cols: int, seed: int = 0, n_unique: int | None = None
             "start_pose": [round(v + 0.5 * w, 6), round(c + 0.5 * h, 6), round(np.pi / 2, 6)]}
 
 
+LIDAR = {"angle_min": -2.356, "angle_max": 2.356, "beams": 271, "range_min": 0.05, "range_max": 8.0, "range_std": 0.02}
+POST = 0.3  # m: the side of the post that stands in front of each unique marker in a lidar world (3 of 60 beams at 2 m)
+
+
+def with_lidar(d: dict, scale: float = 1.0) -> dict:
+    """``d`` (a generated world) for a robot with a 270-degree lidar and no marker detector: a
+    square post stands in front of each unique marker (id 100 and up) and the markers go, so
+    that the laser tells the look-alike rooms apart where the unique markers did (the rooms'
+    walls alone repeat)."""
+    posts = []
+    side = POST * scale
+    for lm in d["landmarks"]:
+        if lm["id"] < 100:
+            continue
+        yaw = lm.get("yaw", np.pi / 2 if lm["y"] < 0.5 * d["bounds"][3] else -np.pi / 2)
+        cx = float(lm["x"] + np.cos(yaw) * (0.5 * side + E))
+        cy = float(lm["y"] + np.sin(yaw) * (0.5 * side + E))
+        h = 0.5 * side
+        posts.append([[round(cx + a * h, 6), round(cy + b * h, 6)] for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+    return {**d, "name": d["name"] + "-lidar", "obstacles": d.get("obstacles", []) + posts, "landmarks": [],
+            "lidar": dict(LIDAR)}
+
+
 def map_image(walls, bounds, resolution: float, thickness: float) -> np.ndarray:
     """A map_server image (uint8, first row the top) of thick walls: 0 occupied, 254 free."""
     b = np.asarray(bounds, dtype=float)
