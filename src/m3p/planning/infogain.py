@@ -82,7 +82,7 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     rp = paths.take(cand_of)
     # a laser's rollout stands at its target for the scans its telling items need, as the
     # executor does before its certificate (m3p.agent: it holds still once settled)
-    dwell = np.full(B, tracker.scan_model.tell_units if lidar is not None else 0)
+    dwell = np.full(B, tracker.scan_model.tell_units) if lidar is not None else None
     arrived = np.zeros(B, dtype=bool)
     t = 0
     for t in range(1, horizon_steps + 1):
@@ -90,10 +90,11 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
         if len(a) == 0:
             break
         u, progress[a], done = controller.control(st.means[slot[a], own[a]], rp, progress[a], rows=a)
-        arrived[a] |= done
-        u[arrived[a]] = 0.0
-        dwell[a[arrived[a]]] -= 1
-        done = arrived[a] & (dwell[a] < 0)
+        if dwell is not None:
+            arrived[a] |= done
+            u[arrived[a]] = 0.0
+            dwell[a[arrived[a]]] -= 1
+            done = arrived[a] & (dwell[a] < 0)
         slot[a], hit, al = st.step(slot[a], u, tracker, sensor, world)
         collided_at[a[hit]] = t
         alive[a], log_w[a] = al, st.log_w[slot[a]]
