@@ -3,7 +3,8 @@
 Targets (the scale issue's, stricter than the first ones in brackets): replan_maze_8_modes_s
 <= 0.2 (2.0), belief_step_10000_modes_s <= 0.02 (0.05), agent_step_track_s <= 0.01,
 replan_rooms64_s and replan_144_modes_s <= 2, init_rooms64_s <= 10, init_maze_s <= 5,
-graph_build_10000_s <= 3, episode_maze_wall_over_sim <= 1.0. The agent's cycle on a
+graph_build_10000_s <= 3, episode_maze_wall_over_sim <= 1.0; the lidar's (271 beams):
+lidar_step_16_modes_s <= 0.01, lidar_replan_16_modes_s <= 1.0, lidar_init_office_s <= 5. The agent's cycle on a
 robot: agent_step_track_s (tracking 8 modes, no replan) and agent_step_replan_s (a cycle that
 replans; agent_step_replan_max_s the worst seen), from the paper's 8-mode belief in the maze.
 Building scale: init_rooms64_s once, replan_rooms64_s (rooms 8 x 8) and replan_144_modes_s
@@ -121,6 +122,7 @@ def run_perf(repeats: int = 3, log=lambda s: None, config=None) -> dict:
     res["episode_maze_wall_over_sim"] = float(np.median(ratios))
     log(f"episode_maze_wall_over_sim {res['episode_maze_wall_over_sim']:.3f}")
     res.update(_building_scale(log, repeats, cfg))
+    res.update(_lidar(log, repeats, cfg))
     return res
 
 
@@ -171,4 +173,44 @@ def _building_scale(log, repeats: int = 1, cfg=None) -> dict:
     import resource
 
     res["perf_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return res
+
+
+def _lidar(log, repeats: int = 1, cfg=None) -> dict:
+    """The lidar (271 beams): a tracker step and a fresh planner's first replan at 16 modes (one
+    in each room of rooms 4 x 4 --lidar, at the same place in it), and the initialization's
+    global match of one scan in the office's walls (7.2 x 3.6 m)."""
+    from .agent import make_context
+    from .belief import GaussianMixtureBelief
+    from .belief.scan_init import scan_prior
+    from .config import Config
+    from .models import Detections
+    from .models.lidar import LidarSensor
+    from .world.generate import office_world, rooms_world, with_lidar
+    from .world.loader import world_from_dict
+
+    cfg, res = cfg or Config(), {}
+    d = with_lidar(rooms_world(4, 4, seed=0))
+    w16 = world_from_dict(d, source="rooms-4x4-lidar")
+    ctx = make_context(w16, cfg)
+    w, h, c = 1.2, 1.2, 0.7  # the generator's room layout, scale 1
+    p = np.array(d["start_pose"], dtype=float)
+    means = np.array([[p[0] + k * w, p[1] + r * (h + c), p[2]] for r in range(4) for k in range(4)])
+    b = GaussianMixtureBelief.uniform(means, np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2]))
+    scan = ctx.tracker.scan_model.beams(LidarSensor(w16).sample(p, rng=np.random.default_rng(0)))
+    u = np.array([0.2, 0.1])
+    res["lidar_step_16_modes_s"], _ = _median_time(lambda: ctx.tracker.step(b, u, Detections.empty(), scan=scan),
+                                                   max(repeats, 5))
+    res["lidar_replan_16_modes_s"], dec = _first_replans(ctx, b, repeats)
+    log(f"lidar_step_16_modes_s {res['lidar_step_16_modes_s']:.4f}, lidar_replan_16_modes_s "
+        f"{res['lidar_replan_16_modes_s']:.2f} ({len(dec.candidates)} candidates)")
+    office = world_from_dict({**office_world(), "landmarks": [], "lidar": with_lidar(rooms_world(1, 1))["lidar"]},
+                             source="office-lidar")
+    octx = make_context(office, cfg)
+    pose = office.sample_free(1, rng=np.random.default_rng(3))[0]
+    beams = octx.tracker.scan_model.beams(LidarSensor(office).sample(pose, rng=np.random.default_rng(4)))
+    res["lidar_init_office_s"], prior = _median_time(
+        lambda: scan_prior(octx.tracker.scan_model, office, *beams, cfg.init.likelihood_temper, cfg.tracker.delta_w),
+        repeats)
+    log(f"lidar_init_office_s {res['lidar_init_office_s']:.2f} ({len(prior)} modes)")
     return res
