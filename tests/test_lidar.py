@@ -245,5 +245,11 @@ def test_generated_rooms_for_a_lidar_robot_put_a_post_where_each_unique_marker_w
     w = load_world(out)
     unique = [lm for lm in rooms_world(2, 3, seed=0)["landmarks"] if lm["id"] >= 100]
     assert w.lidar is not None and len(w.landmark_ids) == 0 and len(w.obstacles) == len(unique) >= 2
-    for lm, post in zip(unique, w.obstacles):  # each post stands in front of its marker, clear of the wall
-        assert 0.1 < np.hypot(*(post.mean(axis=0) - [lm["x"], lm["y"]])) < 0.2
+    from m3p.geometry import rays_cross
+
+    for lm, post in zip(unique, w.obstacles):  # each post stands in front of its marker, on its face's side
+        c = post.mean(axis=0)
+        assert 0.1 < np.hypot(*(c - [lm["x"], lm["y"]])) < 0.2
+        assert not rays_cross(c[None], np.array([[lm["x"], lm["y"]]]), w.walls[None])[0]
+        b = w.bounds
+        assert b[0] < c[0] < b[2] and b[1] < c[1] < b[3]

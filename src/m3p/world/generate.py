@@ -127,16 +127,25 @@ def with_lidar(d: dict, scale: float = 1.0) -> dict:
     walls alone repeat)."""
     posts = []
     side = POST * scale
+    walls = np.asarray(d["walls"], dtype=float)
     for lm in d["landmarks"]:
         if lm["id"] < 100:
             continue
-        yaw = lm.get("yaw", np.pi / 2 if lm["y"] < 0.5 * d["bounds"][3] else -np.pi / 2)
-        cx = float(lm["x"] + np.cos(yaw) * (0.5 * side + E))
-        cy = float(lm["y"] + np.sin(yaw) * (0.5 * side + E))
+        p = np.array([lm["x"], lm["y"]], dtype=float)
+        a, b = _nearest_wall(walls, p)
+        t = np.clip(np.dot(p - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+        out = (p - (a + t * (b - a))) / max(float(np.hypot(*(p - (a + t * (b - a))))), 1e-12)  # off its wall's face
+        cx, cy = (float(v) for v in p + out * (0.5 * side + E))
         h = 0.5 * side
         posts.append([[round(cx + a * h, 6), round(cy + b * h, 6)] for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
     return {**d, "name": d["name"] + "-lidar", "obstacles": d.get("obstacles", []) + posts, "landmarks": [],
             "lidar": dict(LIDAR)}
+
+
+def _nearest_wall(walls, p):
+    """The ends (a, b) of the wall segment nearest the point p."""
+    k = int(np.argmin(point_segment_distance(p[None], walls)[0]))
+    return walls[k, :2], walls[k, 2:]
 
 
 def map_image(walls, bounds, resolution: float, thickness: float) -> np.ndarray:
