@@ -54,7 +54,10 @@ def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 
         rows = np.concatenate([np.full(len(h), l) for l, h in enumerate(hoods)])
         C = sp.csr_matrix((np.ones(len(rows)), (rows, np.concatenate(hoods))), shape=(M, len(graph.nodes)))
         still = [i for i in pending if len(hoods[i]) == 0]
-        short = [(i,) + _shortlist(graph, hoods[i], C, i, belief.means[i], shortlist) for i in pending if len(hoods[i])]
+        nodes = np.unique(np.concatenate([hoods[i] for i in pending] + [np.zeros(0, dtype=np.int64)]))
+        WC = np.asarray((graph.W[nodes] @ C.T).todense())  # (nodes, M): one sparse product for every mode
+        short = [(i,) + _shortlist(graph, hoods[i], WC[np.searchsorted(nodes, hoods[i])], i, belief.means[i],
+                                   shortlist) for i in pending if len(hoods[i])]
         confs = ranked_confusion(belief, [s[0] for s in short], [graph.nodes[s[1]] for s in short], graph.id_values,
                                  world, sensor, [s[2] for s in short], [s[3] for s in short], per_mode, lidar)
         for (i, cand, alg2, dist), conf in zip(short, confs):
@@ -73,10 +76,10 @@ def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 
     return out
 
 
-def _shortlist(graph, cand, C, i, mu, shortlist):
-    """Mode i's candidates in N_i (``cand``), their Alg. 2 weights and distances from ``mu``:
+def _shortlist(graph, cand, WC, i, mu, shortlist):
+    """Mode i's candidates in N_i (``cand``) with their edge weights into each mode's
+    neighbourhood ``WC`` (n_i, M): their Alg. 2 weights and distances from ``mu``,
     shortlisted by Alg. 2 weight, then distance."""
-    WC = np.asarray((graph.W[cand] @ C.T).todense())  # (n_i, M)
     alg2 = WC.sum(axis=1) - WC[:, i]
     dist = np.hypot(graph.nodes[cand, 0] - mu[0], graph.nodes[cand, 1] - mu[1])
     # a node that sees nothing has Alg. 2 weight 0 by vacuity, not by uniqueness, and would fill
