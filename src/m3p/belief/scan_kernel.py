@@ -55,22 +55,27 @@ def match_block(a, b, means, covs, mix, ranges, angles, c, temper, field, edges,
 def _match(a, b, means, covs, mix, ranges, angles, c, temper, fd, fx0, fy0, fres, fcap, ex0, ey0, ecell, enx, eny,
            estart, eidx, esegs, out_m, out_P, out_dlw, out_ll, out_items, out_explained):
     K = angles.shape[0]
-    H, g, x, Pinv = np.empty((3, 3)), np.empty(3), np.empty(3), np.empty((3, 3))
+    H, g, x, Pinv, P, dx = np.empty((3, 3)), np.empty(3), np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
+    ca, sa = np.cos(angles), np.sin(angles)  # each beam's direction in the robot's frame
     for f in range(a, b):
         s = mix[f]
-        Pinv[:, :] = np.linalg.inv(covs[f])
+        det_prior = _inverse3(covs[f], Pinv)
         x[:] = means[f]
         for _ in range(c.iterations):
-            _normal_equations(x, means[f], Pinv, ranges[s], angles, c, temper, fd, fx0, fy0, fres, fcap, H, g)
-            dx = np.linalg.solve(H, g)
+            _normal_equations(x, means[f], Pinv, ranges[s], ca, sa, c, temper, fd, fx0, fy0, fres, fcap, H, g)
+            _inverse3(H, P)
+            for i in range(3):
+                dx[i] = P[i, 0] * g[0] + P[i, 1] * g[1] + P[i, 2] * g[2]
             x[0] -= dx[0]
             x[1] -= dx[1]
             x[2] = wrap_scalar(x[2] - dx[2])
             if abs(dx[0]) + abs(dx[1]) < 1e-6 and abs(dx[2]) < 1e-6:
                 break
-        _normal_equations(x, means[f], Pinv, ranges[s], angles, c, temper, fd, fx0, fy0, fres, fcap, H, g)
-        P = np.linalg.inv(H)
-        out_P[f] = 0.5 * (P + P.T)
+        _normal_equations(x, means[f], Pinv, ranges[s], ca, sa, c, temper, fd, fx0, fy0, fres, fcap, H, g)
+        det_h = _inverse3(H, P)
+        for i in range(3):
+            for j in range(3):
+                out_P[f, i, j] = 0.5 * (P[i, j] + P[j, i])
         out_m[f] = x
         ll, items, explained = 0.0, 0.0, 0.0
         for k in range(K):
@@ -86,7 +91,7 @@ def _match(a, b, means, covs, mix, ranges, angles, c, temper, fd, fx0, fy0, fres
             for j in range(3):
                 dj = d0 if j == 0 else (d1 if j == 1 else d2)
                 maha += di * Pinv[i, j] * dj
-        logdet = math.log(max(np.linalg.det(out_P[f]), 1e-300)) - math.log(max(np.linalg.det(covs[f]), 1e-300))
+        logdet = -math.log(max(det_h, 1e-300)) - math.log(max(det_prior, 1e-300))  # log |P_post| - log |P|
         out_dlw[f] = temper * ll - 0.5 * maha + 0.5 * logdet
         out_ll[f] = ll
         out_items[f] = items
@@ -94,7 +99,26 @@ def _match(a, b, means, covs, mix, ranges, angles, c, temper, fd, fx0, fy0, fres
 
 
 @njit(nogil=True)
-def _normal_equations(x, mu, Pinv, r, angles, c, temper, fd, fx0, fy0, fres, fcap, H, g):
+def _inverse3(A, out):
+    """The inverse of the 3 x 3 matrix A into ``out`` (the adjugate over the determinant); returns
+    the determinant of A."""
+    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+    c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+    c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+    det = A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02
+    inv = 1.0 / det
+    out[0, 0], out[1, 0], out[2, 0] = c00 * inv, c01 * inv, c02 * inv
+    out[0, 1] = (A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]) * inv
+    out[1, 1] = (A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]) * inv
+    out[2, 1] = (A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]) * inv
+    out[0, 2] = (A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]) * inv
+    out[1, 2] = (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) * inv
+    out[2, 2] = (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) * inv
+    return det
+
+
+@njit(nogil=True)
+def _normal_equations(x, mu, Pinv, r, ca, sa, c, temper, fd, fx0, fy0, fres, fcap, H, g):
     """H = P^-1 + temper J^T J / hit_var and g = P^-1 (x - mu) + temper J^T d / hit_var at x,
     over the returns within ``outlier`` of a wall."""
     d0, d1, d2 = x[0] - mu[0], x[1] - mu[1], wrap_scalar(x[2] - mu[2])
@@ -103,11 +127,12 @@ def _normal_equations(x, mu, Pinv, r, angles, c, temper, fd, fx0, fy0, fres, fca
         for j in range(3):
             H[i, j] = Pinv[i, j]
     w = temper / c.hit_var
-    for k in range(angles.shape[0]):
+    ct, st = math.cos(x[2]), math.sin(x[2])
+    for k in range(ca.shape[0]):
         rk = r[k]
         if not (rk >= c.range_min and rk <= c.range_max):
             continue
-        cs, sn = math.cos(x[2] + angles[k]), math.sin(x[2] + angles[k])
+        cs, sn = ct * ca[k] - st * sa[k], st * ca[k] + ct * sa[k]  # the beam's direction in the map
         d, gx, gy = read_one(x[0] + rk * cs, x[1] + rk * sn, fd, fx0, fy0, fres, fcap)
         if d > c.outlier:
             continue
