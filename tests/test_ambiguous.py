@@ -113,3 +113,26 @@ def test_maze_kidnappings_end_correct_or_not_localized_never_wrong(tmp_path):
     ok = [r for r in recs if r["correct"] and r["collisions"] == 0]
     assert wrong == [], f"localized wrongly: seeds {wrong}; replay: m3p run maze --seed N"
     assert len(ok) >= 28 and all(r["certified"] for r in recs if r["localized"])
+
+
+def test_a_belief_that_collapses_to_one_mode_before_its_look_alikes_are_taken_starts_again():
+    from m3p.geometry import pose_residual
+    from m3p.sim import SimEnv
+    from m3p.world import load_world
+
+    w = load_world("maze")
+    env = SimEnv(w, seed=3, true_pose=(0.38, 3.1, 1.57))
+    agent = LocalizationAgent(w, "m3p", seed=3)
+    cmd = agent.step(env.reset())
+    # 100 modes, one at the truth: the next scan leaves that one alone, and no look-alike was recorded
+    far = w.sample_free(400, rng=np.random.default_rng(0))
+    far = far[np.hypot(far[:, 0] - 0.38, far[:, 1] - 3.1) > 1.0][:99]
+    agent.belief = GaussianMixtureBelief.uniform(np.vstack([env.pose, far]), np.diag([0.01, 0.01, 0.01]) ** 2)
+    while not agent.localized and env.t < 120:
+        det, odom, bumped = env.step(cmd)
+        cmd = agent.step(det, odom, bumped)
+    kinds = [e["type"] for e in agent.events]
+    assert kinds.count("init_restart") == 1 and kinds.count("init_start") == 2  # once, then a new prior
+    e = agent.estimate
+    err = pose_residual(np.array([e.x, e.y, e.theta]), env.pose)
+    assert agent.localized and e.certified and np.hypot(err[0], err[1]) < 0.2 and len(agent.lookalikes) >= 2

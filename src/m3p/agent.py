@@ -148,7 +148,7 @@ class LocalizationAgent:
         self._errands = make_planner(while_localized, self.context) if while_localized else None
         streams = make_streams(seed)
         self._rng, self._errand_rng = streams.planner, streams.patrol
-        # init_start, init, replan, fallback, rollouts_truncated, prune, merge, inconsistent, bump,
+        # init_start, init_restart, init, replan, fallback, rollouts_truncated, prune, merge, inconsistent, bump,
         # kidnap_suspected, reset, localized
         self.events: deque[dict] = deque(maxlen=history)
         self.decisions: deque = deque(maxlen=history)  # the Decisions of ``planner`` (not of the errands)
@@ -164,6 +164,7 @@ class LocalizationAgent:
         self.belief = None
         self.policy = None
         self._scan = None  # the cycle's laser beams (ranges, angles), where there are any
+        self._restarted = False  # the initialization started again once (a collapse to one mode)
         self._ids_at_plan = None
         self._planned_ids = None
         self._collision_plan = False  # the current plan was made because a collision was expected
@@ -355,8 +356,18 @@ class LocalizationAgent:
             self._init = _InitState(prior_modes=len(self.belief), history=[len(self.belief)])
             self._event("init_start", prior_modes=len(self.belief))
         s = self._init
+        before = len(self.belief)
         if not (fresh and self._scan is not None):  # (a laser's prior is its first scan's matches)
             self.belief, _ = self._advance(u, dt, det, temper=ic.likelihood_temper)
+        if self.lookalikes is None and not self._restarted and before > MAX_PLACES and len(self.belief) == 1:
+            # more modes than places left one at one scan: their look-alikes were never recorded,
+            # and a certificate against none is empty; the initialization starts again, once,
+            # from where the robot now stands (maze seed 983: 109 modes to 1, the truth lost
+            # while turning with nothing in view)
+            self._restarted = True
+            self._event("init_restart", modes=before)
+            self.belief = None
+            return Command(0.0, 0.0)
         self._watch_places(u, dt, det)
         s.seen += len(det) + (int(np.isfinite(self._scan[0]).sum()) if self._scan is not None else 0)
         if s.settled:

@@ -8,7 +8,7 @@ log.npz (N steps; variable-size parts flattened with offsets, row k in [off[k], 
   mode_count (N,) the number of modes at each step (a step with more than LOG_MODES_MAX modes,
   the dense prior of an initialization, keeps its count only)
   landmark_xy, landmark_ids, walls, bounds: the world, for plotting without the world file.
-events.jsonl: one object a line with "t" and "type": the agent's events (init_start, init, replan with every
+events.jsonl: one object a line with "t" and "type": the agent's events (init_start, init_restart, init, replan with every
   candidate, its path, target and score and the chosen index, fallback, rollouts_truncated,
   prune, merge, inconsistent, bump, kidnap_suspected labelled ``truth_held``, reset, localized)
   and the simulator's (kidnap, collision, and result: the final localization against the truth).

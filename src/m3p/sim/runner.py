@@ -168,6 +168,8 @@ class _Recorder:
         self.log.event(t, kind, **data)
         if kind == "init_start":
             self.say(f"t={t:6.1f}s initializing: {ev['prior_modes']} prior modes; still scans, then turning in place")
+        elif kind == "init_restart":
+            self.say(f"t={t:6.1f}s {ev['modes']} modes left one at one scan: initializing again from here")
         elif kind == "init":
             self._on_init(ev)
         elif kind == "replan" and ev["planner"] == self.agent.planner.name:
