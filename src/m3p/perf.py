@@ -186,7 +186,7 @@ def _lidar(log, repeats: int = 1, cfg=None) -> dict:
     from .config import Config
     from .models import Detections
     from .models.lidar import LidarSensor
-    from .world.generate import office_world, rooms_world, with_lidar
+    from .world.generate import LIDAR, office_world, rooms_world, with_lidar
     from .world.loader import world_from_dict
 
     cfg, res = cfg or Config(), {}
@@ -204,8 +204,7 @@ def _lidar(log, repeats: int = 1, cfg=None) -> dict:
     res["lidar_replan_16_modes_s"], dec = _first_replans(ctx, b, repeats)
     log(f"lidar_step_16_modes_s {res['lidar_step_16_modes_s']:.4f}, lidar_replan_16_modes_s "
         f"{res['lidar_replan_16_modes_s']:.2f} ({len(dec.candidates)} candidates)")
-    office = world_from_dict({**office_world(), "landmarks": [], "lidar": with_lidar(rooms_world(1, 1))["lidar"]},
-                             source="office-lidar")
+    office = world_from_dict({**office_world(), "landmarks": [], "lidar": dict(LIDAR)}, source="office-lidar")
     octx = make_context(office, cfg)
     pose = office.sample_free(1, rng=np.random.default_rng(3))[0]
     beams = octx.tracker.scan_model.beams(LidarSensor(office).sample(pose, rng=np.random.default_rng(4)))

@@ -9,8 +9,7 @@ import numpy as np
 
 from ..jit import blocks_in_threads
 from ..models.distance_field import DistanceField
-from ..models.lidar import LaserScan, spread
-from ..models.raycast_kernel import EdgeGrid
+from ..models.lidar import LaserScan, LidarSensor, spread
 from . import scan_kernel
 from .lookalikes import CERTIFIED_NATS
 
@@ -25,14 +24,16 @@ SCAN_TELLS = 0.05
 class ScanModel:
     """The world's lidar (its LidarConfig) weighed as ``cfg`` (a ScanConfig) says; ``p_nominal``
     the share of items a mode at the truth still has (DetectorConfig's), which sets how many
-    telling items certify (:attr:`tell_units`)."""
+    telling items certify (:attr:`tell_units`). :attr:`sensor` casts the expected ranges at the
+    beams a scan is weighed by (the planner's expected scans)."""
 
     def __init__(self, world, cfg, p_nominal: float = 0.25):
         if world.lidar is None:
             raise ValueError(f"{world.name}: the world has no lidar")
         self.cfg, self.lidar = cfg, world.lidar
         self.tell_units = math.ceil(CERTIFIED_NATS / math.log((1.0 - p_nominal) / p_nominal))
-        self.edges = EdgeGrid(world.occluders, world.bounds)
+        self.sensor = LidarSensor(world, max_beams=cfg.max_beams)
+        self.edges = self.sensor.grid
         self.field = DistanceField(world.occluders, world.bounds, cap=2.0 * cfg.outlier_dist)
         self.consts = scan_kernel.constants(cfg, world.lidar)
 

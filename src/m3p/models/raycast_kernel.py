@@ -25,10 +25,8 @@ class EdgeGrid:
 
     def __init__(self, segs, bounds, cell: float = CELL):
         segs = np.ascontiguousarray(np.asarray(segs, dtype=float).reshape(-1, 4))
-        lo = np.minimum(np.asarray(bounds[:2], dtype=float), segs[:, [0, 1]].min(axis=0) if len(segs) else np.inf)
-        lo = np.minimum(lo, segs[:, [2, 3]].min(axis=0)) if len(segs) else lo
-        hi = np.maximum(np.asarray(bounds[2:], dtype=float), segs[:, [0, 1]].max(axis=0) if len(segs) else -np.inf)
-        hi = np.maximum(hi, segs[:, [2, 3]].max(axis=0)) if len(segs) else hi
+        ends = np.concatenate([segs[:, :2], segs[:, 2:], np.asarray(bounds, dtype=float).reshape(2, 2)])
+        lo, hi = ends.min(axis=0), ends.max(axis=0)
         self.cell = float(cell)
         self.x0, self.y0 = float(lo[0] - cell), float(lo[1] - cell)  # a free cell's margin all round
         self.nx = int(math.ceil((hi[0] - self.x0) / cell)) + 2

@@ -16,7 +16,6 @@ from typing import Protocol
 import numpy as np
 
 from ..config import Config
-from ..models.lidar import LidarSensor
 from .graph import build_graph
 from .paths import FreeGrid, GridPlanner, path_length
 from .policy import BumpRecovery, Controller, PathPolicy
@@ -39,8 +38,7 @@ class PlanningContext:
         self._graph = None
         self._berths = {}
         # the lidar's noise-free ranges (targets' confusion, rollouts), at the beams a scan is weighed by
-        self.lidar = LidarSensor(world, max_beams=config.scan.max_beams) if world.lidar is not None else None
-
+        self.lidar = tracker.scan_model.sensor if tracker.scan_model is not None else None
 
     def paths_with_berth(self, berth: float) -> GridPlanner:
         """Grid paths that keep ``berth`` m more than the clearance margin from every wall

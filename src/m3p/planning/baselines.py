@@ -153,7 +153,7 @@ class EntropyPlanner(_Baseline):
         ctx = self.ctx
         ev = evaluate_candidates(belief, np.full(len(cands), i), ps, ctx.controller, ctx.tracker, ctx.sensor,
                                  ctx.world, horizon_steps=ctx.horizon_steps, c_fail=ctx.cfg.c_fail,
-                                 time_weight=0.0, wall_cap=ctx.cfg.rollout_wall_cap, temper=temper, lidar=ctx.lidar)
+                                 time_weight=0.0, wall_cap=ctx.cfg.rollout_wall_cap, temper=temper)
         gain = weight_entropy(belief.weights) - ev.final_entropy @ belief.weights
         score = gain - self.travel_cost * ev.expected_time - self.ctx.cfg.c_fail * ev.collision_prob
         best = int(np.argmax(score))

@@ -45,14 +45,13 @@ def weight_entropy(w):
 def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, world, *,
                         horizon_steps: int, c_fail: float, time_weight: float,
                         objective: str = "gain", rate_offset: float = 1.0,
-                        wall_cap: float | None = None, share: bool = True, temper: float | None = None,
-                        lidar=None) -> Evaluation:
+                        wall_cap: float | None = None, share: bool = True, temper: float | None = None) -> Evaluation:
     """cand_modes (C,) mode index of each candidate; paths a PathSet with C rows. The rollouts
     stop at ``horizon_steps`` (so runs repeat); ``wall_cap`` (s) is a safety cap only: past it
     the rollouts end where they are and are scored as they stand (reported in ``truncated``).
     ``temper``: the exponent on the rollouts' scans, the agent's (default the tracker's configuration).
-    ``lidar``: the robot's LidarSensor: each truth's noise-free laser scan at its beams updates
-    the mixture too (the tracker's scan model weighs it).
+    Where the tracker has a laser's scan model, each truth's noise-free scan at its beams updates
+    the mixtures too.
 
     ``objective`` "gain" is the paper's: expected modes removed minus c_fail / T, minus
     ``time_weight`` per expected second; "entropy_rate" (:func:`objective_score`) the expected
@@ -71,6 +70,7 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
     B = C * M
     cand_of = np.repeat(np.arange(C), M)  # rollout b = (candidate c, truth j)
     own = np.asarray(cand_modes)[cand_of]
+    lidar = tracker.scan_model.sensor if tracker.scan_model is not None else None
     st = _Shared(belief, tracker, world, M, share, temper, lidar)
     slot = np.tile(np.arange(M), C)  # the shared mixture each rollout is in: one per truth at first
     alive = np.ones((B, M), dtype=bool)
@@ -159,7 +159,6 @@ class _Shared:
         if self.misses is not None:
             self.misses = aux["misses"]
         return inv, hit[inv], al[inv]
-
 
     def _tell(self, tracker, src, root, lw, al, items, beams):
         """The laser's rollouts: each mixture's telling items added up, a mode removed once they

@@ -119,8 +119,6 @@ class M3PPlanner(SafePlanner):
         kw = dict(horizon_steps=ctx.horizon_steps, c_fail=cfg.c_fail, time_weight=cfg.time_weight,
                   objective=cfg.objective, rate_offset=cfg.rate_offset, temper=temper)
         modes = np.array([c.mode for c in cands])
-        if ctx.lidar is not None:
-            kw["lidar"] = ctx.lidar
         args = (belief, modes, paths, ctx.controller, ctx.tracker, ctx.sensor, ctx.world)
         # (the counting estimate compares the ids in view: a laser's scans need the rollouts)
         estimated = len(cands) * len(belief) ** 2 > cfg.exact_rollout_limit and ctx.lidar is None
