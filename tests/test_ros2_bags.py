@@ -118,4 +118,63 @@ def test_the_rclpy_node_is_wiring_only():
         elif isinstance(n, ast.ImportFrom):
             mods.add(n.module)
     assert mods <= {"__future__", "argparse", "rclpy", "rclpy.node", "geometry_msgs", "nav_msgs.msg", "vision_msgs.msg",
+                    "sensor_msgs.msg",
                     "m3p.agent", "m3p.ros2", "m3p.world"}, mods
+
+
+@pytest.fixture(scope="module")
+def lidar_rooms(tmp_path_factory):
+    """2 x 2 look-alike rooms for a laser robot (a post where each unique marker was), no markers."""
+    from m3p.world.generate import rooms_world, with_lidar, write_world
+
+    out = tmp_path_factory.mktemp("lidar") / "rooms.yaml"
+    write_world(with_lidar(rooms_world(2, 2, seed=0)), out)
+    return out
+
+
+def test_a_recorded_lidar_episode_replays_to_the_same_localization(lidar_rooms, tmp_path):
+    # seed 1: a start that needs motion and replans
+    live = _cli("run", str(lidar_rooms), "--seed", "1", "--out", "live", "--bag", "live/episode.mcap",
+                "--no-animation", "--json", cwd=tmp_path)
+    assert live.returncode == 0, live.stderr
+    s_live = json.loads(live.stdout)
+    assert s_live["localized"] and s_live["correct"]
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([tmp_path / "live" / "episode.mcap"]) as r:
+        con = next(c for c in r.connections if c.topic == "/scan")
+        steps = len(np.load(tmp_path / "live" / "log.npz")["t"])
+        assert con.msgtype == "sensor_msgs/msg/LaserScan" and con.msgcount == steps
+        first = r.deserialize(next(r.messages(connections=[con]))[2], con.msgtype)
+    assert len(first.ranges) == 271 and first.angle_min == pytest.approx(-2.356)
+    rp = _cli("replay", "live/episode.mcap", "--world", str(lidar_rooms), "--out", "rp", "--json", cwd=tmp_path)
+    assert rp.returncode == 0, rp.stderr
+    s = json.loads(rp.stdout)
+    assert s["localized"] and s["correct"] and s["scans"] == steps and s_live["replans"] >= 1
+    assert s["localized_at_stamp_s"] == pytest.approx(s_live["time_to_localize_s"], abs=1e-6)
+    ev = [json.loads(line) for line in (tmp_path / "live" / "events.jsonl").read_text().splitlines()]
+    assert np.allclose(s["pose"], next(e["pose"] for e in ev if e["type"] == "localized"), atol=1e-6)
+
+
+def test_laser_scans_clock_the_cycles_each_with_the_latest_detections_before_it(tmp_path):
+    from m3p.models.lidar import LaserScan
+    from m3p.ros2 import LASER_SCAN, laser_scan_msg
+
+    with McapWriter(tmp_path / "a.mcap") as w:
+        for k in range(1, 41):
+            w.write("/odom", ODOMETRY, 0.05 * k, odometry_msg(w.make, 0.05 * k, (0, 0, 0), 0.2, 0.0))
+        for k in range(1, 11):  # scans at 0.2 s, detections at 0.07 s
+            w.write("/scan", LASER_SCAN, 0.2 * k, laser_scan_msg(w.make, 0.2 * k, LaserScan([1.0, np.inf, 2.0], -0.5, 0.5,
+                                                                                            0.1, 5.0)))
+        for k in range(1, 29):
+            w.write("/landmarks", DETECTIONS, 0.07 * k, detections_msg(w.make, 0.07 * k, [k], np.array([[1.0, 0.1]])))
+    c = read_cycles(tmp_path / "a.mcap", scan_topic="/scan")
+    assert len(c.cycles) == 10 and [cy.t for cy in c.cycles] == pytest.approx([0.2 * k for k in range(1, 11)])
+    assert [cy.detections[0].id for cy in c.cycles[:3]] == [2, 5, 8]  # 0.14 s, 0.35 s, 0.56 s
+    assert c.cycles[1].odometry == pytest.approx((0.2, 0.0, 0.2))
+    assert np.array_equal(c.cycles[0].laser.valid, [True, False, True]) and c.cycles[0].laser.angle_increment == 0.5
+    assert c.skipped["detection messages followed by another before the next laser scan"] == 28 - 10
+    only_scans = read_cycles(tmp_path / "a.mcap", detections_topic="/none", scan_topic="/scan")
+    assert len(only_scans.cycles) == 10 and not any(cy.detections for cy in only_scans.cycles)
+    with pytest.raises(BagError, match="no topic /lidar"):
+        read_cycles(tmp_path / "a.mcap", detections_topic="/none", scan_topic="/lidar")

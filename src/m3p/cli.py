@@ -166,9 +166,9 @@ def build_parser():
     r.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     r.add_argument("--no-animation", action="store_true", help="skip episode.gif")
     r.add_argument("--bag", type=Path, metavar="FILE.mcap",
-                   help="also record the episode as a ROS 2 bag: /odom, /landmarks, /ground_truth, /m3p/pose, "
-                        "/m3p/modes, /m3p/cmd_vel (needs m3p[ros])")
-    rb = sub.add_parser("replay", help="replay a recorded ROS 2 bag (odometry, detections) through the agent")
+                   help="also record the episode as a ROS 2 bag: /odom, /landmarks, /scan (a lidar world), "
+                        "/ground_truth, /m3p/pose, /m3p/modes, /m3p/cmd_vel (needs m3p[ros])")
+    rb = sub.add_parser("replay", help="replay a recorded ROS 2 bag (odometry, detections, laser scans) through the agent")
     rb.add_argument("bag", type=Path, help="a ROS 2 bag: a folder (sqlite3 or MCAP) or an .mcap file")
     rb.add_argument("--world", required=True, help="the world (map and markers) the robot was in")
     rb.add_argument("--out", type=Path, default=Path("runs/replay"),
@@ -176,6 +176,8 @@ def build_parser():
     rb.add_argument("--odom-topic", default="/odom", help="nav_msgs/msg/Odometry topic (default /odom)")
     rb.add_argument("--detections-topic", default="/landmarks",
                     help="vision_msgs/msg/Detection3DArray topic (default /landmarks)")
+    rb.add_argument("--scan-topic", default="/scan",
+                    help="sensor_msgs/msg/LaserScan topic, read where the world has a lidar (default /scan)")
     rb.add_argument("--planner", default="m3p", choices=list(PLANNERS), help="whose commands to publish (default m3p)")
     rb.add_argument("--seed", type=_seed, default=0, help="the planner's seed (default 0)")
     rb.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -400,7 +402,7 @@ def _replay(args):
         print(line, file=sys.stderr, flush=True)
 
     s = replay_bag(world, args.bag, args.out, planner=args.planner, seed=args.seed, odom_topic=args.odom_topic,
-                   detections_topic=args.detections_topic, say=say)
+                   detections_topic=args.detections_topic, scan_topic=args.scan_topic, say=say)
     errors = []
     try:
         write_replay(args.out)

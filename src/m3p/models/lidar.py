@@ -101,4 +101,7 @@ class LidarSensor:
         r = self.ranges(np.asarray(pose, dtype=float)[None])[0]
         noisy = r + rng.standard_normal(len(r)) * (self.cfg.range_std * self.noise_scale)
         noisy = np.where(np.isfinite(r) & (noisy >= self.cfg.range_min) & (noisy <= self.cfg.range_max), noisy, np.inf)
-        return LaserScan.of(self.cfg, noisy)
+        # in float32, as a driver's sensor_msgs/LaserScan carries it: a recorded scan replays bit for bit
+        c, f32 = self.cfg, lambda x: float(np.float32(x))
+        return LaserScan(noisy.astype(np.float32).astype(float), f32(c.angle_min), f32(c.angle_increment),
+                         f32(c.range_min), f32(c.range_max))

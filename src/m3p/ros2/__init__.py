@@ -4,10 +4,13 @@ Read (duck-typed: rosbags' messages and rclpy's have the same fields):
 - ``nav_msgs/msg/Odometry``: header stamp, ``twist.twist.linear.x`` (v) and ``angular.z`` (omega);
 - ``vision_msgs/msg/Detection3DArray``: per detection, each result's class id (Humble and later:
   ``hypothesis.class_id``; earlier: ``id``) is the landmark id as a string, and
-  ``pose.pose.position`` (x forward, y left, in the robot frame) the marker.
+  ``pose.pose.position`` (x forward, y left, in the robot frame) the marker;
+- ``sensor_msgs/msg/LaserScan``: ``ranges`` with ``angle_min``, ``angle_increment``,
+  ``range_min``, ``range_max`` (the scanner at the robot's centre, its x axis the robot's).
 Written (``make(typename, **fields)`` builds a message of the caller's library):
 ``/m3p/pose`` PoseWithCovarianceStamped, ``/m3p/modes`` PoseArray, ``/m3p/cmd_vel`` Twist,
-``/ground_truth`` Odometry, ``/odom`` Odometry and ``/landmarks`` Detection3DArray.
+``/ground_truth`` Odometry, ``/odom`` Odometry, ``/landmarks`` Detection3DArray and ``/scan``
+LaserScan.
 """
 
 from __future__ import annotations
@@ -18,12 +21,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..agent import Detection
+from ..errors import ScanError
+from ..models.lidar import LaserScan
 
 ODOMETRY = "nav_msgs/msg/Odometry"
 DETECTIONS = "vision_msgs/msg/Detection3DArray"
 POSE = "geometry_msgs/msg/PoseWithCovarianceStamped"
 POSES = "geometry_msgs/msg/PoseArray"
 TWIST = "geometry_msgs/msg/Twist"
+LASER_SCAN = "sensor_msgs/msg/LaserScan"
 
 
 def stamp_seconds(header) -> float:
@@ -61,17 +67,29 @@ def detections_of(msg):
     return stamp_seconds(msg.header), out, skipped
 
 
+def laser_scan_of(msg):
+    """(stamp s, LaserScan) of a LaserScan message; ScanError where its fields are malformed."""
+    try:
+        ranges = np.asarray(msg.ranges, dtype=float)
+    except (TypeError, ValueError):
+        raise ScanError("ranges must be numbers") from None
+    return stamp_seconds(msg.header), LaserScan(ranges, float(msg.angle_min), float(msg.angle_increment),
+                                                float(msg.range_min), float(msg.range_max))
+
+
 # ---------------------------------------------------------------- cycles
 MAX_GAP = 1.0  # s: a longer gap between scans is replayed as this long (and counted)
 
 
 @dataclass
 class Cycle:
-    """One agent cycle: the scan's stamp, its detections, the odometry since the last scan."""
+    """One agent cycle: the scan's stamp, its detections, the odometry since the last scan, and
+    the laser's scan where there is one."""
 
     t: float
     detections: list
     odometry: tuple | None  # (v, omega, dt); None for the first scan
+    laser: LaserScan | None = None
 
 
 @dataclass
@@ -90,8 +108,9 @@ class CycleBuilder:
         self._t.append(float(t))
         self._u.append((float(v), float(omega)))
 
-    def scan(self, t: float, detections) -> Cycle | None:
-        """The cycle this scan ends, or None (counted in ``skipped``) for a repeated stamp."""
+    def scan(self, t: float, detections, laser: LaserScan | None = None) -> Cycle | None:
+        """The cycle this scan (the detections, and the laser's scan where there is one) ends,
+        or None (counted in ``skipped``) for a repeated stamp."""
         if self._prev is not None and t <= self._prev:
             self._count("scans with a repeated or older stamp")
             return None
@@ -104,7 +123,7 @@ class CycleBuilder:
         self._prev = t
         drop = max(0, int(np.searchsorted(self._t, t, side="left")) - 1)  # older twists are spent
         del self._t[:drop], self._u[:drop]
-        return Cycle(t, list(detections), odometry)
+        return Cycle(t, list(detections), odometry, laser)
 
     def _count(self, reason):
         self.skipped[reason] = self.skipped.get(reason, 0) + 1
@@ -180,3 +199,13 @@ def detections_msg(make, t, ids, z, frame="base_link"):
         dets.append(make("vision_msgs/msg/Detection3D", header=header(make, t, frame), results=[res],
                          bbox=make("vision_msgs/msg/BoundingBox3D", center=_pose(make, 0, 0, 0), size=zero), id=""))
     return make(DETECTIONS, header=header(make, t, frame), detections=dets)
+
+
+def laser_scan_msg(make, t, scan: LaserScan, frame="base_link"):
+    """sensor_msgs/LaserScan of a scan (its fields float32, as the message holds them)."""
+    n = len(scan)
+    r = np.asarray(scan.ranges, dtype=np.float32)
+    return make(LASER_SCAN, header=header(make, t, frame), angle_min=scan.angle_min,
+                angle_max=scan.angle_min + max(n - 1, 0) * scan.angle_increment, angle_increment=scan.angle_increment,
+                time_increment=0.0, scan_time=0.0, range_min=scan.range_min, range_max=scan.range_max, ranges=r,
+                intensities=np.zeros(0, dtype=np.float32))

@@ -1,6 +1,6 @@
 """ROS 2 bags without a ROS install (the ``rosbags`` library, extra ``m3p[ros]``).
 
-``read_cycles`` turns a bag's odometry and detections into the agent's cycles; ``McapWriter``
+``read_cycles`` turns a bag's odometry, detections and laser scans into the agent's cycles; ``McapWriter``
 writes one ``.mcap`` file (opened by Foxglove and ``ros2 bag play``). Message definitions are
 taken from the bag where it stores them (MCAP, and sqlite3 bags from Iron on); Humble's
 definitions, vision_msgs included, are the fallback.
@@ -14,8 +14,10 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import M3PError
-from . import DETECTIONS, ODOMETRY, CycleBuilder, detections_of, odometry_of
+import numpy as np
+
+from ..errors import M3PError, ScanError
+from . import DETECTIONS, LASER_SCAN, ODOMETRY, CycleBuilder, detections_of, laser_scan_of, odometry_of
 
 # vision_msgs as Humble (4.x) defines them: rosbags' own stores do not carry the package
 VISION_MSGS = {
@@ -66,9 +68,11 @@ class BagContents:
 
 
 def read_cycles(bag: Path, odom_topic: str = "/odom", detections_topic: str = "/landmarks",
-                truth_topic: str = "/ground_truth") -> BagContents:
+                truth_topic: str = "/ground_truth", scan_topic: str | None = None) -> BagContents:
     """The bag's scans in time order, each with the odometry since the previous scan (twists
-    averaged over the interval, weighted by how long each held)."""
+    averaged over the interval, weighted by how long each held). With ``scan_topic`` (a laser's
+    sensor_msgs/LaserScan) the laser's scans are the cycles, each with the latest detections
+    since the previous one; either observation topic may then be missing, not both."""
     _rosbags()
     from rosbags.highlevel import AnyReader
 
@@ -78,14 +82,20 @@ def read_cycles(bag: Path, odom_topic: str = "/odom", detections_topic: str = "/
     try:
         with AnyReader([bag], default_typestore=typestore()) as reader:
             conns = {c.topic: c for c in reader.connections}
-            for topic, want in ((odom_topic, ODOMETRY), (detections_topic, DETECTIONS)):
+            wanted = [(odom_topic, ODOMETRY, True), (detections_topic, DETECTIONS, scan_topic is None)]
+            if scan_topic is not None:
+                wanted.append((scan_topic, LASER_SCAN, detections_topic not in conns))
+            use = [conns[odom_topic]] if odom_topic in conns else []
+            for topic, want, required in wanted:
                 if topic not in conns:
-                    raise BagError(f"{bag}: no topic {topic} (topics: {', '.join(sorted(conns)) or 'none'})")
+                    if required:
+                        raise BagError(f"{bag}: no topic {topic} (topics: {', '.join(sorted(conns)) or 'none'})")
+                    continue
                 if conns[topic].msgtype != want:
                     raise BagError(f"{bag}: topic {topic} has type {conns[topic].msgtype}, expected {want}")
-            use = [conns[odom_topic], conns[detections_topic]]
-            has_truth = truth_topic in conns and conns[truth_topic].msgtype == ODOMETRY
-            if has_truth:
+                if topic != odom_topic:
+                    use.append(conns[topic])
+            if truth_topic in conns and conns[truth_topic].msgtype == ODOMETRY:
                 use.append(conns[truth_topic])
             msgs = []
             for con, _, raw in reader.messages(connections=use):
@@ -94,25 +104,32 @@ def read_cycles(bag: Path, odom_topic: str = "/odom", detections_topic: str = "/
         raise
     except Exception as e:  # a corrupt or foreign file: one line, never a traceback
         raise BagError(f"{bag}: cannot read as a ROS 2 bag ({type(e).__name__}: {str(e)[:120]})") from None
-    return _cycles(bag, msgs, odom_topic, detections_topic, truth_topic)
+    laser = scan_topic if scan_topic in conns else None
+    return _cycles(bag, msgs, odom_topic, detections_topic, laser)
 
 
-def _cycles(bag, msgs, odom_topic, det_topic, truth_topic) -> BagContents:
-    odo, scans, truth, skipped = [], [], [], {}
+def _cycles(bag, msgs, odom_topic, det_topic, scan_topic) -> BagContents:
+    odo, dets, lasers, truth, skipped = [], [], [], [], {}
     for topic, m in msgs:
         if topic == odom_topic:
             odo.append(odometry_of(m))
         elif topic == det_topic:
-            t, dets, n_bad = detections_of(m)
-            scans.append((t, dets))
+            t, found, n_bad = detections_of(m)
+            dets.append((t, found))
             if n_bad:
                 key = "detections without an integer class id"
                 skipped[key] = skipped.get(key, 0) + n_bad
+        elif topic == scan_topic:
+            try:
+                lasers.append(laser_scan_of(m))
+            except ScanError as e:
+                raise BagError(f"{bag}: {scan_topic} message {len(lasers)}: {e}") from None
         else:
             t, _, _ = odometry_of(m)
             p, q = m.pose.pose.position, m.pose.pose.orientation
             truth.append((t, float(p.x), float(p.y), 2.0 * math.atan2(float(q.z), float(q.w))))
-    for name, seq in ((odom_topic, odo), (det_topic, scans)):
+    clock = [(t, d, None) for t, d in dets] if scan_topic is None else _with_detections(lasers, dets, skipped)
+    for name, seq in ((odom_topic, odo), (scan_topic or det_topic, clock)):
         if not seq:
             raise BagError(f"{bag}: topic {name} has no messages")
         stamps = [s[0] for s in seq]
@@ -124,13 +141,28 @@ def _cycles(bag, msgs, odom_topic, det_topic, truth_topic) -> BagContents:
     for t, v, w in odo:
         cycles.odometry(t, v, w)
     out = []
-    for t, dets in scans:
-        c = cycles.scan(t, dets)
+    for t, found, laser in clock:
+        c = cycles.scan(t, found, laser)
         if c is not None:
             out.append(c)
     for reason, n in cycles.skipped.items():
         skipped[reason] = skipped.get(reason, 0) + n
     return BagContents(out, skipped, truth)
+
+
+def _with_detections(lasers, dets, skipped):
+    """The laser's scans (t, LaserScan) as cycles (t, detections, scan): each with the latest
+    detections stamped after the previous scan and not after it (older ones counted, unused)."""
+    stamps = np.array([t for t, _ in dets])
+    out, prev = [], -np.inf
+    for t, laser in lasers:
+        k = np.flatnonzero((stamps > prev) & (stamps <= t)) if len(dets) else np.zeros(0, dtype=int)
+        if len(k) > 1:
+            skipped["detection messages followed by another before the next laser scan"] = (
+                skipped.get("detection messages followed by another before the next laser scan", 0) + len(k) - 1)
+        out.append((t, dets[k[-1]][1] if len(k) else [], laser))
+        prev = max(prev, t)
+    return out
 
 
 class McapWriter:

@@ -18,18 +18,24 @@ from ..belief.mixture import GaussianMixtureBelief
 from ..models.sensor import Detections
 from ..sim.log import EpisodeLog
 from ..sim.metrics import is_correct
-from . import ODOMETRY, POSE, POSES, TWIST, DETECTIONS, detections_msg, modes_msg, odometry_msg, pose_msg, twist_msg
+from ..models.lidar import LaserScan
+from . import (DETECTIONS, LASER_SCAN, ODOMETRY, POSE, POSES, TWIST, detections_msg, laser_scan_msg, modes_msg,
+               odometry_msg, pose_msg, twist_msg)
 from .bag import McapWriter, read_cycles
 
 MODES_PUBLISHED = 200  # /m3p/modes holds at most this many (the heaviest)
 
 
 def replay_bag(world, bag: Path, out: Path, *, config=None, planner: str = "m3p", seed: int = 0,
-               odom_topic: str = "/odom", detections_topic: str = "/landmarks", say=None) -> dict:
+               odom_topic: str = "/odom", detections_topic: str = "/landmarks", scan_topic: str = "/scan",
+               say=None) -> dict:
     """Feed the bag to an agent; write ``out/m3p.mcap``, ``out/summary.json`` and the log the
-    replay viewer reads. Returns the summary."""
+    replay viewer reads. Returns the summary. A world with a lidar reads its scans on
+    ``scan_topic`` (the cycles are then the laser's scans)."""
     say = say or (lambda s: None)
-    contents = read_cycles(bag, odom_topic, detections_topic)
+    contents = read_cycles(bag, odom_topic, detections_topic, scan_topic=scan_topic if world.lidar else None)
+    if world.lidar is not None and contents.cycles and all(c.laser is None for c in contents.cycles):
+        say(f"the bag has no {scan_topic}: replaying the detections only")
     for reason, n in contents.skipped.items():
         say(f"skipped {n} {reason}")
     out = Path(out)
@@ -43,7 +49,7 @@ def replay_bag(world, bag: Path, out: Path, *, config=None, planner: str = "m3p"
     with McapWriter(out / "m3p.mcap") as bagw:
         make = bagw.make
         for c in contents.cycles:
-            cmd = agent.observe(c.detections, c.odometry)
+            cmd = agent.observe(c.detections, c.odometry, scan=c.laser)
             if cmd is None:
                 cmd = agent.decide()
             rec.after(agent, c.t)
@@ -57,7 +63,8 @@ def replay_bag(world, bag: Path, out: Path, *, config=None, planner: str = "m3p"
                 if ev["type"] == "init" and rec.init is None:
                     rec.init = ev
             pending.clear()
-            log.step(c.t, pose, u, False, det, agent.belief if agent.belief is not None else GaussianMixtureBelief.empty())
+            b = agent.belief if agent.belief is not None else GaussianMixtureBelief.empty()
+            log.step(c.t, pose, u, False, det, b, c.laser)
     log.close()
     log.save(out / "log.npz", world)
     summary = rec.summary(agent, world, bag, contents, truth, seed)
@@ -125,9 +132,9 @@ class _Timeline:
 
 
 def write_episode_bag(arrays, path: Path):
-    """A simulated episode's log (``m3p.sim.log`` arrays) as a bag: ``/odom`` and
-    ``/landmarks`` (what the robot reported), ``/ground_truth``, and the agent's
-    ``/m3p/pose``, ``/m3p/modes`` and ``/m3p/cmd_vel``."""
+    """A simulated episode's log (``m3p.sim.log`` arrays) as a bag: ``/odom``, ``/landmarks``
+    and ``/scan`` (what the robot reported; ``/scan`` where it has a lidar), ``/ground_truth``,
+    and the agent's ``/m3p/pose``, ``/m3p/modes`` and ``/m3p/cmd_vel``."""
     t, truth, u, hit = arrays["t"], arrays["true_pose"], arrays["u"], arrays["collided"]
     do, mo = arrays["det_offsets"], arrays["mode_offsets"]
     with McapWriter(Path(path)) as w:
@@ -140,6 +147,9 @@ def write_episode_bag(arrays, path: Path):
             w.write("/ground_truth", ODOMETRY, tk, odometry_msg(make, tk, truth[k], v, om, frame="map"))
             sl = slice(do[k], do[k + 1])
             w.write("/landmarks", DETECTIONS, tk, detections_msg(make, tk, arrays["det_ids"][sl], arrays["det_z"][sl]))
+            scan = _logged_scan(arrays, k)
+            if scan is not None:
+                w.write("/scan", LASER_SCAN, tk, laser_scan_msg(make, tk, scan))
             ms = slice(mo[k], mo[k + 1])
             if ms.stop > ms.start:
                 lw = arrays["log_weights"][ms]
@@ -149,3 +159,11 @@ def write_episode_bag(arrays, path: Path):
                 w.write("/m3p/modes", POSES, tk, modes_msg(make, tk, ests))
             if k + 1 < len(t):
                 w.write("/m3p/cmd_vel", TWIST, tk, twist_msg(make, float(u[k + 1, 0]), float(u[k + 1, 1])))
+
+
+def _logged_scan(arrays, k):
+    """The laser's scan at log step k, or None (none there, or a log from before scans were kept)."""
+    if "scan_meta" not in arrays or not np.isfinite(arrays["scan_meta"][k, 0]):
+        return None
+    o = arrays["scan_offsets"]
+    return LaserScan(arrays["scan_ranges"][o[k]:o[k + 1]].astype(float), *arrays["scan_meta"][k])

@@ -6,7 +6,9 @@ log.npz (N steps; variable-size parts flattened with offsets, row k in [off[k], 
   det_offsets (N+1,), det_ids (D,), det_z (D, 2);
   mode_offsets (N+1,), mode_ids (Q,), means (Q, 3), covs (Q, 3, 3), log_weights (Q,), beta (Q,);
   mode_count (N,) the number of modes at each step (a step with more than LOG_MODES_MAX modes,
-  the dense prior of an initialization, keeps its count only)
+  the dense prior of an initialization, keeps its count only);
+  scan_offsets (N+1,), scan_ranges (R,) float32, scan_meta (N, 4) (angle_min, angle_increment,
+  range_min, range_max; nan at a step without a laser scan): the lidar's scans
   landmark_xy, landmark_ids, walls, bounds: the world, for plotting without the world file.
 events.jsonl: one object a line with "t" and "type": the agent's events (init_start, init_restart, init, replan with every
   candidate, its path, target and score and the chosen index, fallback, rollouts_truncated,
@@ -32,14 +34,15 @@ class EpisodeLog:
         self.det_ids, self.det_z, self.det_n = [], [], []
         self.mode_ids, self.means, self.covs, self.logw, self.beta, self.mode_n = [], [], [], [], [], []
         self.mode_count = []
+        self.scan_ranges, self.scan_meta = [], []
         self.events = []
         self._fh = None
         if events_path is not None:  # written as they happen: an interrupted run keeps them
             events_path.parent.mkdir(parents=True, exist_ok=True)
             self._fh = open(events_path, "w")
 
-    def step(self, t, true_pose, u, collided, det, belief):
-        """Record one cycle."""
+    def step(self, t, true_pose, u, collided, det, belief, scan=None):
+        """Record one cycle (``scan``: the laser's LaserScan, where there is one)."""
         self.t.append(t)
         self.true_pose.append(np.array(true_pose, dtype=float))
         self.u.append(np.array(u, dtype=float))
@@ -48,6 +51,12 @@ class EpisodeLog:
         self.det_z.append(det.z)
         self.det_n.append(len(det))
         self.mode_count.append(len(belief))
+        if scan is None:
+            self.scan_ranges.append(np.zeros(0, dtype=np.float32))
+            self.scan_meta.append(np.full(4, np.nan))
+        else:
+            self.scan_ranges.append(np.asarray(scan.ranges, dtype=np.float32))
+            self.scan_meta.append(np.array([scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max]))
         if len(belief) > LOG_MODES_MAX:
             belief = belief.subset(np.zeros(len(belief), dtype=bool))
         self.mode_ids.append(belief.ids)
@@ -91,6 +100,8 @@ class EpisodeLog:
             mode_ids=cat(self.mode_ids, ()).astype(np.int64), means=cat(self.means, (3,)),
             covs=cat(self.covs, (3, 3)), log_weights=cat(self.logw, ()), beta=cat(self.beta, ()),
             mode_count=np.array(self.mode_count, dtype=np.int64),
+            scan_offsets=offs([len(r) for r in self.scan_ranges]),
+            scan_ranges=cat(self.scan_ranges, ()).astype(np.float32), scan_meta=np.array(self.scan_meta).reshape(-1, 4),
             landmark_xy=world.landmark_xy, landmark_ids=world.landmark_ids, landmark_yaw=world.landmark_yaw,
             walls=np.concatenate([world.walls.reshape(-1, 4), world.map_walls]),
             bounds=world.bounds)

@@ -150,7 +150,7 @@ class _Recorder:
         self.pending.clear()  # (the agent holds this list's append)
         for ev in events:
             self._record(ev)
-        self.log.step(t, env.pose, env.last_u, env.last_bumped, det, b)
+        self.log.step(t, env.pose, env.last_u, env.last_bumped, det, b, env.last_scan)
         if agent.localized and not self.was_localized:
             self.t_localized = t
         self.was_localized = agent.localized
