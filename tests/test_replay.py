@@ -5,6 +5,7 @@ import os
 import shutil
 import time
 
+import numpy as np
 import pytest
 
 from m3p.sim import EpisodeOptions, run_episode
@@ -69,3 +70,31 @@ def test_the_demo_replay_plays_in_headless_chromium(maze, tmp_path):
     tested = replay_data(out)["certificates"]  # the look-alikes drawn from the localization on
     assert ep.summary["certified"] and len(tested) == 1
     assert len(tested[0]["tested"]) == ep.summary["lookalikes_tested"] >= 1
+
+
+def test_a_lidar_episodes_replay_draws_the_laser_returns(tmp_path):
+    import matplotlib.image as mpimg
+    from selenium.webdriver.common.by import By
+
+    from m3p.world.generate import rooms_world, with_lidar
+    from m3p.world.loader import world_from_dict
+
+    world = world_from_dict(with_lidar(rooms_world(2, 2, seed=0)), source="rooms-2x2-lidar")
+    out = tmp_path / "run"
+    run_episode(world, seed=1, options=EpisodeOptions(out_dir=out))
+    assert write_run_figures(out, animation=False) == []
+    driver = _browser()
+    try:
+        driver.get((out / "replay.html").as_uri())
+        time.sleep(0.5)
+        driver.save_screenshot(str(tmp_path / "lidar_replay.png"))
+        errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+        key = driver.find_element(By.ID, "scankey").is_displayed()
+    finally:
+        driver.quit()
+    if os.environ.get("M3P_KEEP_SCREENSHOTS"):
+        shutil.copy(tmp_path / "lidar_replay.png", os.environ["M3P_KEEP_SCREENSHOTS"])
+    assert errors == [] and key
+    img = mpimg.imread(tmp_path / "lidar_replay.png")[..., :3]
+    pink = (np.abs(img - np.array([0xE3, 0x77, 0xC2]) / 255.0).max(axis=-1) < 0.02).sum()
+    assert pink > 200  # the returns' dots (3 x 3 pixels each) and the key's swatch

@@ -9,7 +9,8 @@ log.npz (N steps; variable-size parts flattened with offsets, row k in [off[k], 
   the dense prior of an initialization, keeps its count only);
   scan_offsets (N+1,), scan_ranges (R,) float32, scan_meta (N, 4) (angle_min, angle_increment,
   range_min, range_max; nan at a step without a laser scan): the lidar's scans
-  landmark_xy, landmark_ids, walls, bounds: the world, for plotting without the world file.
+  landmark_xy, landmark_ids, walls (every edge that blocks sight: walls, obstacles, map cells),
+  bounds: the world, for plotting without the world file.
 events.jsonl: one object a line with "t" and "type": the agent's events (init_start, init_restart, init, replan with every
   candidate, its path, target and score and the chosen index, fallback, rollouts_truncated,
   prune, merge, inconsistent, bump, kidnap_suspected labelled ``truth_held``, reset, localized)
@@ -103,7 +104,7 @@ class EpisodeLog:
             scan_offsets=offs([len(r) for r in self.scan_ranges]),
             scan_ranges=cat(self.scan_ranges, ()).astype(np.float32), scan_meta=np.array(self.scan_meta).reshape(-1, 4),
             landmark_xy=world.landmark_xy, landmark_ids=world.landmark_ids, landmark_yaw=world.landmark_yaw,
-            walls=np.concatenate([world.walls.reshape(-1, 4), world.map_walls]),
+            walls=world.occluders,  # walls, obstacles' outlines and the map's cell boundaries
             bounds=world.bounds)
 
 

@@ -20,6 +20,7 @@ from ..sim.metrics import near_truth
 from .frames import as_driven, true_pose_at
 
 MAX_MODES_DRAWN = 64  # per step, heaviest first: a prior of 10^5 modes is shown by its count
+SCAN_BEAMS_DRAWN = 90  # per laser scan, evenly spread: the page stays small over a long episode
 
 
 def _r(a, nd=3):
@@ -43,8 +44,23 @@ def _steps(arrays):
             "hstd": _r(np.sqrt(np.maximum(covs[:, 2, 2], 0.0)), 4),
             "det": [[int(i), round(float(z[0]), 3), round(float(z[1]), 4)]
                     for i, z in zip(arrays["det_ids"][do[k]:do[k + 1]], arrays["det_z"][do[k]:do[k + 1]])],
+            "scan": _scan(arrays, k),
         })
     return out
+
+
+def _scan(arrays, k):
+    """Step k's laser scan as the page draws it: [first angle, increment, ranges (None: no
+    return)] of at most SCAN_BEAMS_DRAWN beams, or None."""
+    if "scan_meta" not in arrays or not np.isfinite(arrays["scan_meta"][k, 0]):
+        return None
+    o, (a0, inc, lo, hi) = arrays["scan_offsets"], arrays["scan_meta"][k]
+    r = arrays["scan_ranges"][o[k]:o[k + 1]].astype(float)
+    step = max(1, -(-len(r) // SCAN_BEAMS_DRAWN))
+    r = r[::step]
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(r) & (r >= lo) & (r <= hi)
+    return [round(float(a0), 4), round(float(inc * step), 5), [round(float(x), 2) if g else None for x, g in zip(r, ok)]]
 
 
 def _nats(m) -> str:
