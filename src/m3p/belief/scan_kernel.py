@@ -54,7 +54,6 @@ def match_block(a, b, means, covs, mix, ranges, angles, c, temper, field, edges,
 @njit(nogil=True)
 def _match(a, b, means, covs, mix, ranges, angles, c, temper, fd, fx0, fy0, fres, fcap, ex0, ey0, ecell, enx, eny,
            estart, eidx, esegs, out_m, out_P, out_dlw, out_ll, out_items, out_explained):
-    K = angles.shape[0]
     H, g, x, Pinv, P, dx = np.empty((3, 3)), np.empty(3), np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
     ca, sa = np.cos(angles), np.sin(angles)  # each beam's direction in the robot's frame
     for f in range(a, b):
@@ -71,19 +70,13 @@ def _match(a, b, means, covs, mix, ranges, angles, c, temper, fd, fx0, fy0, fres
             x[2] = wrap_scalar(x[2] - dx[2])
             if abs(dx[0]) + abs(dx[1]) < 1e-6 and abs(dx[2]) < 1e-6:
                 break
-        _normal_equations(x, means[f], Pinv, ranges[s], ca, sa, c, temper, fd, fx0, fy0, fres, fcap, H, g)
+        ll, items, explained = _final_pass(x, Pinv, ranges[s], angles, ca, sa, c, temper, fd, fx0, fy0, fres, fcap,
+                                           ex0, ey0, ecell, enx, eny, estart, eidx, esegs, H)
         det_h = _inverse3(H, P)
         for i in range(3):
             for j in range(3):
                 out_P[f, i, j] = 0.5 * (P[i, j] + P[j, i])
         out_m[f] = x
-        ll, items, explained = 0.0, 0.0, 0.0
-        for k in range(K):
-            lk, it = _beam_loglik(x, ranges[s, k], angles[k], c, fd, fx0, fy0, fres, fcap, ex0, ey0, ecell, enx, eny,
-                                  estart, eidx, esegs)
-            ll += lk
-            items += max(it, 0.0)
-            explained += 1.0 if it < 0.0 else 0.0
         d0, d1, d2 = x[0] - means[f, 0], x[1] - means[f, 1], wrap_scalar(x[2] - means[f, 2])
         maha = 0.0
         for i in range(3):
@@ -150,22 +143,49 @@ def _normal_equations(x, mu, Pinv, r, ca, sa, c, temper, fd, fx0, fy0, fres, fca
 
 
 @njit(nogil=True)
-def _beam_loglik(x, rk, ak, c, fd, fx0, fy0, fres, fcap, ex0, ey0, ecell, enx, eny, estart, eidx, esegs):
-    """One beam's log-likelihood at the pose x, and 1 where it counts against the pose (it sees
-    through a wall the pose expects, returns nothing where the pose expects one, or returns from
-    farther than ``outlier`` from every wall), -1 where the pose explains its return, 0 else."""
-    expect = _cast_one(x[0], x[1], x[2] + ak, c.range_max, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
-    if not (rk >= c.range_min and rk <= c.range_max):
-        if expect < c.range_max - c.through:
-            return c.log_drop, 1.0
-        return 0.0, 0.0
-    if rk > expect + c.through:
-        return c.log_rand, 1.0
-    cs, sn = math.cos(x[2] + ak), math.sin(x[2] + ak)
-    d, _, _ = read_one(x[0] + rk * cs, x[1] + rk * sn, fd, fx0, fy0, fres, fcap)
-    hit = c.log_hit_norm - 0.5 * d * d / c.hit_var
-    m = max(hit, c.log_rand)
-    return m + math.log(math.exp(hit - m) + math.exp(c.log_rand - m)), (1.0 if d > c.outlier else -1.0)
+def _final_pass(x, Pinv, r, angles, ca, sa, c, temper, fd, fx0, fy0, fres, fcap, ex0, ey0, ecell, enx, eny, estart,
+                eidx, esegs, H):
+    """At the match x, in one pass over the beams (each return's field read once): the Hessian
+    H (as :func:`_normal_equations`) and the scan's log-likelihood, its items against the pose
+    (a beam that sees through a wall the pose expects, returns nothing where it expects one, or
+    returns from farther than ``outlier`` from every wall) and the returns the pose explains."""
+    for i in range(3):
+        for j in range(3):
+            H[i, j] = Pinv[i, j]
+    w = temper / c.hit_var
+    ct, st = math.cos(x[2]), math.sin(x[2])
+    ll, items, explained = 0.0, 0.0, 0.0
+    for k in range(angles.shape[0]):
+        rk = r[k]
+        expect = _cast_one(x[0], x[1], x[2] + angles[k], c.range_max, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
+        if not (rk >= c.range_min and rk <= c.range_max):
+            if expect < c.range_max - c.through:
+                ll += c.log_drop
+                items += 1.0
+            continue
+        cs, sn = ct * ca[k] - st * sa[k], st * ca[k] + ct * sa[k]
+        d, gx, gy = read_one(x[0] + rk * cs, x[1] + rk * sn, fd, fx0, fy0, fres, fcap)
+        if d <= c.outlier:
+            J0, J1, J2 = gx, gy, rk * (gy * cs - gx * sn)
+            H[0, 0] += w * J0 * J0
+            H[0, 1] += w * J0 * J1
+            H[0, 2] += w * J0 * J2
+            H[1, 1] += w * J1 * J1
+            H[1, 2] += w * J1 * J2
+            H[2, 2] += w * J2 * J2
+        if rk > expect + c.through:
+            ll += c.log_rand
+            items += 1.0
+            continue
+        hit = c.log_hit_norm - 0.5 * d * d / c.hit_var
+        m = max(hit, c.log_rand)
+        ll += m + math.log(math.exp(hit - m) + math.exp(c.log_rand - m))
+        if d > c.outlier:
+            items += 1.0
+        else:
+            explained += 1.0
+    H[1, 0], H[2, 0], H[2, 1] = H[0, 1], H[0, 2], H[1, 2]
+    return ll, items, explained
 
 
 def constants(cfg, lidar) -> ScanConstants:

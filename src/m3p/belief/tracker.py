@@ -191,7 +191,8 @@ class MultiHypothesisTracker:
         return m.reshape(means.shape), P.reshape(covs.shape)
 
     def step_batch(self, means, covs, log_w, beta, alive, u, det_ids, det_z, temper: float | None = None,
-                   dt: float | None = None, misses: MissLedger | None = None, finish: bool = True, scans=None):
+                   dt: float | None = None, misses: MissLedger | None = None, finish: bool = True, scans=None,
+                   scan_repeat: int = 1):
         """One predict + update + prune over B independent mixtures (:mod:`m3p.belief.step_kernel`).
 
         means (B, M, 3), covs (B, M, 3, 3), log_w (B, M), beta (B, M), alive (B, M) bool; u
@@ -203,7 +204,8 @@ class MultiHypothesisTracker:
         the updated log-weights unnormalised and unpruned (the caller finishes over a larger
         belief). ``scans``: each mixture's laser scan, (ranges (B, K), angles (K,)), after the
         detections (:meth:`m3p.belief.scan_update.ScanModel.update`: its items count as
-        "unexplained")."""
+        "unexplained"), counted as ``scan_repeat`` identical scans (the planner's rollouts, which
+        scan every few steps)."""
         dt = self.motion.dt if dt is None else dt
         temper = self.cfg.likelihood_temper if temper is None else temper
         if self._consts is None:
@@ -212,23 +214,23 @@ class MultiHypothesisTracker:
                                misses, finish and scans is None)
         if scans is None:
             return out
-        return self._scan_update(*out, scans, temper, finish)
+        return self._scan_update(*out, scans, temper, finish, scan_repeat)
 
-    def _scan_update(self, means, covs, log_w, beta, alive, aux, scans, temper, finish):
+    def _scan_update(self, means, covs, log_w, beta, alive, aux, scans, temper, finish, repeat=1):
         """step_batch's laser update of the live modes, after the detections' (same returns)."""
         B, M = log_w.shape
         live = np.flatnonzero(alive.reshape(-1))
         m, P, gain, _, items, explained = self.scan_model.update(means.reshape(-1, 3)[live], covs.reshape(-1, 3, 3)[live],
-                                                      live // M, scans[0], scans[1], temper)
+                                                      live // M, scans[0], scans[1], temper * repeat)
         means, covs, log_w = means.copy(), covs.copy(), log_w.copy()
         means.reshape(-1, 3)[live], covs.reshape(-1, 3, 3)[live] = m, P
         log_w.reshape(-1)[live] += gain
         aux["unexplained"] = aux["unexplained"].copy()
-        aux["unexplained"].reshape(-1)[live] += items
-        aux["scan_items"] = np.zeros((B, M))  # the laser's share of them
+        aux["unexplained"].reshape(-1)[live] += items * repeat
+        aux["scan_items"] = np.zeros((B, M))  # the laser's share of them, of one scan
         aux["scan_items"].reshape(-1)[live] = items
         aux["n_match"] = aux["n_match"].copy()  # the returns a mode explains are its matches (the kidnap detector's)
-        aux["n_match"].reshape(-1)[live] += explained.astype(aux["n_match"].dtype)
+        aux["n_match"].reshape(-1)[live] += (explained * repeat).astype(aux["n_match"].dtype)
         if finish:
             log_w, alive = self._normalise_and_prune(log_w, alive)
         return means, covs, log_w, beta, alive, aux

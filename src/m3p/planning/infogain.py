@@ -23,6 +23,9 @@ import numpy as np
 
 from ..config import OBJECTIVES
 
+SCAN_INTERVAL = 0.3  # s between a laser rollout's scans, each counted for the steps it stands for:
+# noise-free scans a few centimetres apart are nearly the same, and a scan's match is most of a rollout's cost
+
 
 @dataclass
 class Evaluation:
@@ -95,7 +98,7 @@ def evaluate_candidates(belief, cand_modes, paths, controller, tracker, sensor, 
             u[arrived[a]] = 0.0
             dwell[a[arrived[a]]] -= 1
             done = arrived[a] & (dwell[a] < 0)
-        slot[a], hit, al = st.step(slot[a], u, tracker, sensor, world)
+        slot[a], hit, al = st.step(slot[a], u, tracker, sensor, world, t)
         collided_at[a[hit]] = t
         alive[a], log_w[a] = al, st.log_w[slot[a]]
         steps_used[a] = t
@@ -134,9 +137,9 @@ class _Shared:
         wide, start = world.robot_radius + 2.0 * sd, world.clearance(self.truth)
         self.need = np.where(start >= wide, wide, np.minimum(world.robot_radius, start)) - 1e-9
 
-    def step(self, slots, u, tracker, sensor, world):
-        """One step of the rollouts in mixtures ``slots`` (A,) with controls u (A, 2): the
-        rollouts with the same mixture and the same controls get one new mixture. Returns
+    def step(self, slots, u, tracker, sensor, world, t=1):
+        """Step ``t`` (1, 2, ...) of the rollouts in mixtures ``slots`` (A,) with controls u (A, 2):
+        the rollouts with the same mixture and the same controls get one new mixture. Returns
         (their new mixtures (A,), the truth collided (A,), alive (A, M))."""
         if self.share:
             rep, inv = same_history(slots, u)
@@ -148,23 +151,27 @@ class _Shared:
         hit = world.clearance(truth) < self.need[root]
         ids, z = sensor.observe_batch(truth)
         sub = None if self.misses is None else self.misses.take(src, self.M, self.L)
-        scans = None if self.lidar is None else (self.lidar.ranges(truth), self.lidar.angles)
+        stride = max(1, round(SCAN_INTERVAL / tracker.motion.dt))
+        scanning = self.lidar is not None and (t - 1) % stride == 0
+        scans = (self.lidar.ranges(truth), self.lidar.angles) if scanning else None
         m, P, lw, bt, al, aux = tracker.step_batch(self.means[src], self.covs[src], self.log_w[src], self.beta[src],
                                                    self.alive[src], ug, ids, z, misses=sub, temper=self.temper,
-                                                   scans=scans, finish=scans is None)
-        if scans is not None:
-            lw, al = self._tell(tracker, src, root, lw, al, aux["scan_items"], len(scans[1]))
+                                                   scans=scans, finish=self.lidar is None, scan_repeat=stride)
+        if self.lidar is not None:
+            items = aux["scan_items"] if scanning else np.zeros(lw.shape)
+            lw, al = self._tell(tracker, src, root, lw, al, items, len(self.lidar.angles), stride)
         self.means, self.covs, self.log_w, self.beta, self.alive, self.truth = m, P, lw, bt, al, truth
         self.root = root
         if self.misses is not None:
             self.misses = aux["misses"]
         return inv, hit[inv], al[inv]
 
-    def _tell(self, tracker, src, root, lw, al, items, beams):
-        """The laser's rollouts: each mixture's telling items added up, a mode removed once they
-        reach the scan model's ``tell_units``; the weights normalised over the rest."""
+    def _tell(self, tracker, src, root, lw, al, items, beams, repeat=1):
+        """The laser's rollouts: each mixture's telling items of a scan (counted ``repeat``
+        times) added up, a mode removed once they reach the scan model's ``tell_units``; the
+        weights normalised over the rest."""
         items = np.where(al, items, np.inf)
-        self.told = self.told[src] + np.where(al, tracker.scan_model.telling(items, beams), 0.0)
+        self.told = self.told[src] + np.where(al, tracker.scan_model.telling(items, beams) * repeat, 0.0)
         al = al & (self.told < tracker.scan_model.tell_units)
         al[np.arange(len(src)), root] = True  # (the truth's own mode explains its noise-free scan)
         lw = np.where(al, lw, -np.inf)
