@@ -169,7 +169,7 @@ def run_bench(worlds, planners, seeds, out: Path, *, workers: int = 1, executor:
     of --config) apply to every episode
     and are part of each episode's identity: one directory can hold runs with and without.
     ``keep_runs``: keep every episode's log and replay.html under out/runs/."""
-    from .planning.registry import PLANNERS
+    from .planning.registry import AGENTS as PLANNERS
     from .world import load_world
 
     for p in planners:

@@ -23,7 +23,7 @@ from pathlib import Path
 from . import __version__
 from .config_file import read_overrides, with_overrides
 from .errors import ConfigError, M3PError
-from .planning.registry import PLANNERS
+from .planning.registry import AGENTS, PLANNERS
 
 DEMO_POSE = (3.4, 0.6, -1.57)
 
@@ -143,7 +143,7 @@ def build_parser():
     r.add_argument("--true-pose", type=_finite, nargs=3, metavar=("X", "Y", "THETA"),
                    help="the true start pose (m, m, rad); default: the world's start_pose when no --seed is "
                         "given, else drawn from free space by the seed")
-    r.add_argument("--planner", default="m3p", choices=list(PLANNERS),
+    r.add_argument("--planner", default="m3p", choices=list(AGENTS),
                    help="motion planner (default m3p; the others are the baselines of `m3p bench`)")
     r.add_argument("--path-planner", default="grid", choices=["grid", "rrtstar"],
                    help="candidate trajectories: grid search (default) or OMPL RRT*")
@@ -232,6 +232,11 @@ def build_parser():
     rooms.add_argument("--resolution", type=float, default=0.05, help="m per map cell with --map (default 0.05)")
     rooms.add_argument("--lidar", action="store_true",
                        help="a robot with a 270-degree lidar and no markers: a post stands where each unique marker was")
+    wl = wsub.add_parser("lidar", help="a world for a robot with a lidar and no markers: a post stands in front of "
+                                       "each marker whose id is unique, the markers go")
+    wl.add_argument("source", help="a built-in world's name or a world file with walls (not a map: edit its image)")
+    wl.add_argument("--out", type=Path, required=True, help="the world file to write (.yaml or .json)")
+    wl.add_argument("--post", type=float, default=0.3, help="the posts' side, m (default 0.3)")
     f = sub.add_parser("perf", help="speed benchmarks (medians), as JSON with --json")
     f.add_argument("--json", action="store_true", help="print the figures as one JSON line")
     f.add_argument("--repeats", type=int, default=3, help="repeats per figure, the median is printed (default 3)")
@@ -372,6 +377,9 @@ def _dispatch(args):
 def _generate_world(args):
     from .world.generate import rooms_world, with_lidar, write_map_world, write_world
 
+    if args.kind == "lidar":
+        return _lidar_world(args)
+
     if not (1 <= args.rows <= 20 and 1 <= args.cols <= 20):
         raise ConfigError("--rows and --cols: must be between 1 and 20")
     if not (0.5 <= args.scale <= 10):
@@ -387,6 +395,23 @@ def _generate_world(args):
         d = with_lidar(d, args.scale)
     written = write_map_world(d, out, args.resolution, wall) if args.map else (write_world(d, out) or [out])
     print("wrote " + ", ".join(map(str, written)))
+    return 0
+
+
+def _lidar_world(args):
+    from .world.generate import with_lidar, write_world
+    from .world.loader import load_world, world_source
+
+    if not (0.02 <= args.post <= 2.0):
+        raise ConfigError(f"--post: must be between 0.02 and 2 m, got {args.post}")
+    out = _writable_file(args.out, (".yaml", ".yml", ".json"))
+    src = world_source(args.source)
+    if "map" in src:
+        raise ConfigError(f"{args.source}: a world on a map_server map: its posts belong in the map's image")
+    load_world(args.source)  # refuses a malformed world before anything is written
+    d = with_lidar(src, post=args.post)
+    write_world(d, out)
+    print(f"wrote {out} ({len(d['obstacles']) - len(src.get('obstacles', []))} posts)")
     return 0
 
 

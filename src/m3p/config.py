@@ -419,6 +419,57 @@ class ScanConfig(_Validated):
 
 
 @dataclass(frozen=True)
+class AMCLConfig(_Validated):
+    """The AMCL baseline (m3p.belief.amcl), Nav2's nav2_amcl defaults: global localization from
+    uniform particles, the odometry model's alphas, the likelihood field (its ``p += pz^3``
+    weighting), KLD-sampling, and localized where the particles' covariance (``/amcl_pose``'s)
+    falls under the thresholds of Nav2's first IsLocalized check (navigation2 #504)."""
+
+    min_particles: int = 500
+    max_particles: int = 2000
+    global_particles: int = 2000  # spread uniformly over the free space by the global localization
+    alpha1: float = 0.2  # rotation noise from rotation
+    alpha2: float = 0.2  # rotation noise from translation
+    alpha3: float = 0.2  # translation noise from translation
+    alpha4: float = 0.2  # translation noise from rotation
+    z_hit: float = 0.5
+    z_rand: float = 0.5
+    sigma_hit: float = 0.2  # m
+    laser_likelihood_max_dist: float = 2.0  # m: the likelihood field's cap
+    max_beams: int = 60
+    pf_err: float = 0.05  # KLD-sampling's bound on the error
+    pf_z: float = 0.99  # its quantile
+    update_min_d: float = 0.25  # m travelled before a filter update
+    update_min_a: float = 0.2  # rad turned before a filter update
+    localized_var_xy: float = 0.25  # m^2: the particles' x and y variances under this, and
+    localized_var_yaw: float = math.pi / 4  # rad^2: its heading's, is localized
+
+    SECTION = "amcl"
+    RANGES = {
+        "min_particles": dict(lo=1, hi=10_000_000, integer=True),
+        "max_particles": dict(lo=1, hi=10_000_000, integer=True),
+        "global_particles": dict(lo=1, hi=10_000_000, integer=True),
+        **{f"alpha{i}": dict(lo=0) for i in range(1, 5)},
+        "z_hit": dict(lo=0, hi=1),
+        "z_rand": dict(lo=0, hi=1),
+        "sigma_hit": dict(lo=0, lo_open=True),
+        "laser_likelihood_max_dist": dict(lo=0, lo_open=True),
+        "max_beams": dict(lo=2, hi=10_000, integer=True),
+        "pf_err": dict(lo=0, hi=1, lo_open=True, hi_open=True),
+        "pf_z": dict(lo=0, hi=1, lo_open=True, hi_open=True),
+        "update_min_d": dict(lo=0),
+        "update_min_a": dict(lo=0),
+        "localized_var_xy": dict(lo=0, lo_open=True),
+        "localized_var_yaw": dict(lo=0, lo_open=True),
+    }
+
+    def _extra_checks(self):
+        if self.min_particles > self.max_particles:
+            raise ConfigError(f"amcl.min_particles must be <= amcl.max_particles, got {self.min_particles} > "
+                              f"{self.max_particles}")
+
+
+@dataclass(frozen=True)
 class Config:
     """All parameters of an episode except the world's own sensor and motion."""
 
@@ -428,6 +479,7 @@ class Config:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     scan: ScanConfig = field(default_factory=ScanConfig)
+    amcl: AMCLConfig = field(default_factory=AMCLConfig)
     max_time: float = 300.0  # s of simulated time
 
     def __post_init__(self):

@@ -22,7 +22,7 @@ from pathlib import Path
 from .config import Config
 from .errors import ConfigError
 
-SECTIONS = ("tracker", "init", "graph", "planner", "detector", "scan")
+SECTIONS = ("tracker", "init", "graph", "planner", "detector", "scan", "amcl")
 _KIND = {bool: "true or false", float: "a number", int: "an integer", str: "a string"}
 BY_OPTION = {("tracker", "weight_model"): "--weight-model"}
 

@@ -28,6 +28,7 @@ class Streams:
     planner_seed: int  # an integer for OMPL's own RNG (seeded once per process)
     patrol: np.random.Generator  # the localized robot's errands (spawned after the others: they are unchanged)
     laser: np.random.Generator  # the lidar's noise (spawned after the errands)
+    amcl: np.random.Generator  # the AMCL baseline's particles (spawned after the laser)
 
 
 def make_streams(seed: int) -> Streams:
@@ -40,4 +41,5 @@ def make_streams(seed: int) -> Streams:
     planner_seed = int(children[-1].generate_state(1, dtype=np.uint32)[0]) or 1
     patrol = np.random.Generator(np.random.PCG64(ss.spawn(1)[0]))
     laser = np.random.Generator(np.random.PCG64(ss.spawn(1)[0]))
-    return Streams(planner_seed=planner_seed, patrol=patrol, laser=laser, **gens)
+    amcl = np.random.Generator(np.random.PCG64(ss.spawn(1)[0]))
+    return Streams(planner_seed=planner_seed, patrol=patrol, laser=laser, amcl=amcl, **gens)

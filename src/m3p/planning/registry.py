@@ -6,6 +6,8 @@ from ..errors import ConfigError
 from .base import PlanningContext
 
 PLANNERS = ("m3p", "random", "spin", "greedy", "entropy")
+AMCL = "amcl"  # the AMCL baseline: a localizer of its own with its recovery motions (m3p.amcl_agent)
+AGENTS = PLANNERS + (AMCL,)  # what `m3p run --planner` and `m3p bench --planners` take
 
 
 def make_planner(name: str, ctx: PlanningContext, path_planner: str = "grid"):

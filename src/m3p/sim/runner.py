@@ -16,8 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from ..agent import INITIALIZING, LocalizationAgent
+from ..amcl_agent import AMCLAgent
 from ..belief import GaussianMixtureBelief
 from ..config import Config
+from ..errors import ConfigError
+from ..planning.registry import AMCL
 from ..provenance import software
 from .env import SimEnv
 from .log import EpisodeLog
@@ -57,7 +60,14 @@ def make_env(world, cfg: Config, seed: int, opt: EpisodeOptions) -> SimEnv:
 
 
 def make_agent(world, cfg: Config, seed: int, opt: EpisodeOptions) -> LocalizationAgent:
-    """The agent of an episode (running errands once localized when a kidnapping is scheduled)."""
+    """The agent of an episode (running errands once localized when a kidnapping is scheduled);
+    the planner ``amcl``: the AMCL baseline (m3p.amcl_agent), in a world with a lidar."""
+    if opt.planner == AMCL:
+        if world.lidar is None:
+            raise ConfigError(f"planner amcl: the world {world.name!r} has no lidar (its file's lidar: block)")
+        if opt.kidnap_at is not None:
+            raise ConfigError("planner amcl: no kidnapping (AMCL does not detect one)")
+        return AMCLAgent(world, seed, cfg)
     # with a kidnapping scheduled a localized robot runs errands (random waypoints on its one
     # estimate) instead of stopping, so that there is something to be kidnapped from
     errands = "random" if opt.kidnap_at is not None else None

@@ -8,6 +8,7 @@ file that names it, with facing markers on the walls' faces (``m3p world rooms -
 
 from __future__ import annotations
 
+import collections
 from pathlib import Path
 
 import numpy as np
@@ -120,16 +121,17 @@ LIDAR = {"angle_min": -2.356, "angle_max": 2.356, "beams": 271, "range_min": 0.0
 POST = 0.3  # m: the side of the post that stands in front of each unique marker in a lidar world (3 of 60 beams at 2 m)
 
 
-def with_lidar(d: dict, scale: float = 1.0) -> dict:
-    """``d`` (a generated world) for a robot with a 270-degree lidar and no marker detector: a
-    square post stands in front of each unique marker (id 100 and up) and the markers go, so
-    that the laser tells the look-alike rooms apart where the unique markers did (the rooms'
-    walls alone repeat)."""
+def with_lidar(d: dict, scale: float = 1.0, post: float | None = None) -> dict:
+    """``d`` (a world's dict) for a robot with a 270-degree lidar and no marker detector: a
+    square post of side ``post`` m (default POST x ``scale``) stands in front of each marker
+    whose id is unique in the world, and the markers go, so that the laser tells look-alike
+    places apart where the unique markers did (their walls alone repeat)."""
     posts = []
-    side = POST * scale
-    walls = np.asarray(d["walls"], dtype=float)
+    side = POST * scale if post is None else float(post)
+    walls = np.asarray(d["walls"], dtype=float).reshape(-1, 4)
+    counts = collections.Counter(lm["id"] for lm in d["landmarks"])
     for lm in d["landmarks"]:
-        if lm["id"] < 100:
+        if counts[lm["id"]] > 1 or len(walls) == 0:
             continue
         p = np.array([lm["x"], lm["y"]], dtype=float)
         a, b = _nearest_wall(walls, p)
@@ -138,8 +140,8 @@ def with_lidar(d: dict, scale: float = 1.0) -> dict:
         cx, cy = (float(v) for v in p + out * (0.5 * side + E))
         h = 0.5 * side
         posts.append([[round(cx + a * h, 6), round(cy + b * h, 6)] for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
-    return {**d, "name": d["name"] + "-lidar", "obstacles": d.get("obstacles", []) + posts, "landmarks": [],
-            "lidar": dict(LIDAR)}
+    return {**d, "name": d.get("name", "world") + "-lidar", "obstacles": d.get("obstacles", []) + posts,
+            "landmarks": [], "lidar": dict(LIDAR)}
 
 
 def _nearest_wall(walls, p):

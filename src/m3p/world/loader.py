@@ -50,15 +50,23 @@ def builtin_worlds() -> dict:
 def load_world(spec: str | Path) -> World:
     """Load a built-in world by name or a world file by path."""
     spec = str(spec)
+    data = world_source(spec)
     if spec in BUILTIN:
-        text = resources.files("m3p.world").joinpath("data", BUILTIN[spec]).read_text()
-        return world_from_dict(_parse(text, spec), source=spec, default_name=spec)
+        return world_from_dict(data, source=spec, default_name=spec)
+    path = Path(spec)
+    return world_from_dict(data, source=str(path), default_name=path.stem, base_dir=path.parent)
+
+
+def world_source(spec: str | Path) -> dict:
+    """The mapping a built-in world's or a world file's text holds (not yet checked)."""
+    spec = str(spec)
+    if spec in BUILTIN:
+        return _parse(resources.files("m3p.world").joinpath("data", BUILTIN[spec]).read_text(), spec)
     path = Path(spec)
     label = str(path)
     if not path.exists():
         raise WorldError(f"{label}: no such file, and not a built-in world (built-ins: {', '.join(BUILTIN)})")
-    text = read_text_file(path, label)
-    return world_from_dict(_parse(text, label), source=label, default_name=path.stem, base_dir=path.parent)
+    return _parse(read_text_file(path, label), label)
 
 
 def _parse(text: str, label: str):
