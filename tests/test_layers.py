@@ -8,7 +8,7 @@ from pathlib import Path
 import m3p
 
 LAYERS = [{"geometry", "errors", "cache", "jit", "libm", "provenance"}, {"config", "config_file", "rng"},
-          {"world", "models", "planning"}, {"belief"}, {"agent"}, {"sim"},
+          {"world", "models", "planning"}, {"belief"}, {"agent", "amcl_agent"}, {"sim"},
           {"bench", "report", "perf", "scaling", "soak", "viz", "envs", "ros2"}, {"cli"}]
 LAYER_OF = {name: k for k, names in enumerate(LAYERS) for name in names}
 ROOT = Path(m3p.__file__).parent

@@ -23,8 +23,7 @@ from .planning.baselines import RandomWaypointPlanner, SpinBackupPlanner
 from .planning.registry import AMCL as NAME
 from .rng import make_streams
 
-STOP_DISTANCE = 0.05  # m beyond the robot's radius: a return this near ahead stops it
-STOP_HALF_ANGLE = np.radians(90.0)  # rad either side of the heading: "ahead"
+STOP_DISTANCE = 0.03  # m beyond the robot's radius: a return this near in its path stops it
 
 
 class AMCLAgent:
@@ -47,7 +46,7 @@ class AMCLAgent:
         self.t, self.phase, self.policy = 0.0, LOCALIZING, None
         self.decisions, self.events, self._listeners = [], [], []
         self.replans = 0
-        self._blocked = ""
+        self._blocked, self._turning = "", 0.0
 
     # ------------------------------------------------------------------ what it says
     @property
@@ -114,18 +113,25 @@ class AMCLAgent:
             return Command(0.0, 0.0)
         if bumped:
             self.policy, self._blocked = None, "bumped"  # as Nav2's controller gives up: a new waypoint
+        vmax = self.motion.cfg.max_speed
+        if self._turning:  # Nav2's recovery when its path is blocked: turn until the way ahead is clear
+            if self._ahead(scan, vmax):
+                return Command(0.0, self._turning)
+            self._turning = 0.0
         cmd = self._recover()
         if cmd.v > 0 and self._ahead(scan, cmd.v):
-            self.policy, self._blocked = None, "blocked"  # the local costmap stops it; it turns, then plans again
-            cmd = Command(0.0, cmd.omega if cmd.omega != 0 else 0.5 * self.motion.cfg.max_turn_rate)
+            self.policy, self._blocked = None, "blocked"  # the local costmap stops it
+            self._turning = (1.0 if self._rng.random() < 0.5 else -1.0) * 0.5 * self.motion.cfg.max_turn_rate
+            return Command(0.0, self._turning)
         return cmd
 
     def _ahead(self, scan, v: float) -> bool:
-        """Whether the scan shows something within the robot's radius, STOP_DISTANCE and the
-        next step's travel ahead (what the local costmap of a Nav2 robot stops it for)."""
-        a = np.abs(scan.angles) < STOP_HALF_ANGLE
-        r = np.where(scan.valid, scan.ranges, np.inf)[a]
-        return bool(len(r)) and float(r.min()) < self.world.robot_radius + STOP_DISTANCE + v * self.motion.dt
+        """Whether the scan shows a return in the strip the robot sweeps in the next step,
+        STOP_DISTANCE beyond its radius (what a Nav2 robot's local costmap stops it for)."""
+        r = np.where(scan.valid, scan.ranges, np.inf)
+        ahead, side = r * np.cos(scan.angles), np.abs(r * np.sin(scan.angles))
+        reach = self.world.robot_radius + STOP_DISTANCE
+        return bool(np.any((ahead > 0) & (ahead < reach + v * self.motion.dt) & (side < reach)))
 
     def _recover(self) -> Command:
         """The recovery motions: one spin, then random waypoints, each replanned when done."""
