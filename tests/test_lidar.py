@@ -253,3 +253,20 @@ def test_generated_rooms_for_a_lidar_robot_put_a_post_where_each_unique_marker_w
         assert not rays_cross(c[None], np.array([[lm["x"], lm["y"]]]), w.walls[None])[0]
         b = w.bounds
         assert b[0] < c[0] < b[2] and b[1] < c[1] < b[3]
+
+
+def test_a_view_that_tells_lidar_rooms_apart_is_found_however_far_it_is():
+    """In 2 x 2 look-alike rooms whose only differences are posts in the corridors, every node
+    sees walls: the nodes weighed must reach the corridors, not only the nearest ones."""
+    from m3p.agent import make_context
+    from m3p.belief import GaussianMixtureBelief
+    from m3p.config import Config
+    from m3p.planning.targets import views_tell_apart
+    from m3p.world.generate import rooms_world, with_lidar
+
+    w = world_from_dict(with_lidar(rooms_world(2, 2, seed=0)), source="rooms-2x2-lidar")
+    ctx = make_context(w, Config())
+    rooms = np.array([[1.3, 1.48], [2.5, 1.48], [2.5, 3.38]])  # three rooms, the same place in each (the layout's)
+    for th in (-2.5, 0.0, 1.6):
+        b = GaussianMixtureBelief.uniform(np.column_stack([rooms, np.full(3, th)]), np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2]))
+        assert views_tell_apart(b, ctx.graph, w, ctx.sensor, ctx.cfg.neighbourhood_radius, ctx.grid, ctx.lidar), th

@@ -57,7 +57,7 @@ def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 
         nodes = np.unique(np.concatenate([hoods[i] for i in pending] + [np.zeros(0, dtype=np.int64)]))
         WC = np.asarray((graph.W[nodes] @ C.T).todense())  # (nodes, M): one sparse product for every mode
         short = [(i,) + _shortlist(graph, hoods[i], WC[np.searchsorted(nodes, hoods[i])], i, belief.means[i],
-                                   shortlist) for i in pending if len(hoods[i])]
+                                   shortlist, spread=lidar is not None) for i in pending if len(hoods[i])]
         confs = ranked_confusion(belief, [s[0] for s in short], [graph.nodes[s[1]] for s in short], graph.id_values,
                                  world, sensor, [s[2] for s in short], [s[3] for s in short], per_mode, lidar)
         for (i, cand, alg2, dist), conf in zip(short, confs):
@@ -76,12 +76,17 @@ def select_targets(belief, graph, world, sensor, radius: float, per_mode: int = 
     return out
 
 
-def _shortlist(graph, cand, WC, i, mu, shortlist):
+def _shortlist(graph, cand, WC, i, mu, shortlist, spread: bool = False):
     """Mode i's candidates in N_i (``cand``) with their edge weights into each mode's
     neighbourhood ``WC`` (n_i, M): their Alg. 2 weights and distances from ``mu``,
-    shortlisted by Alg. 2 weight, then distance."""
+    shortlisted by Alg. 2 weight, then distance. ``spread`` (a lidar, whose every node sees the
+    walls): the shortlist spans N_i, near to far, so that a doubled R reaches nodes farther off."""
     alg2 = WC.sum(axis=1) - WC[:, i]
     dist = np.hypot(graph.nodes[cand, 0] - mu[0], graph.nodes[cand, 1] - mu[1])
+    if spread:
+        by_dist = np.argsort(dist, kind="stable")
+        order = by_dist[np.unique(np.linspace(0, len(by_dist) - 1, min(len(by_dist), shortlist)).round().astype(int))]
+        return cand[order], alg2[order], dist[order]
     # a node that sees nothing has Alg. 2 weight 0 by vacuity, not by uniqueness, and would fill
     # the shortlist: only the nearest blind nodes stay (seeing nothing where another hypothesis
     # would see a landmark is telling too), the rest are seeing nodes

@@ -118,7 +118,7 @@ def rooms_world(rows: int, cols: int, seed: int = 0, n_unique: int | None = None
 
 
 LIDAR = {"angle_min": -2.356, "angle_max": 2.356, "beams": 271, "range_min": 0.05, "range_max": 8.0, "range_std": 0.02}
-POST = 0.3  # m: the side of the post that stands in front of each unique marker in a lidar world (3 of 60 beams at 2 m)
+POST = 0.3  # m: the side of the post in front of each unique marker in a lidar world (2 of 60 beams at 2 m, 4 at 1 m)
 
 
 def with_lidar(d: dict, scale: float = 1.0, post: float | None = None) -> dict:
