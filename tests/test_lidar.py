@@ -267,6 +267,7 @@ def test_a_view_that_tells_lidar_rooms_apart_is_found_however_far_it_is():
     w = world_from_dict(with_lidar(rooms_world(2, 2, seed=0)), source="rooms-2x2-lidar")
     ctx = make_context(w, Config())
     rooms = np.array([[1.3, 1.48], [2.5, 1.48], [2.5, 3.38]])  # three rooms, the same place in each (the layout's)
+    cov = np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2])
     for th in (-2.5, 0.0, 1.6):
-        b = GaussianMixtureBelief.uniform(np.column_stack([rooms, np.full(3, th)]), np.diag([0.02 ** 2, 0.02 ** 2, 0.03 ** 2]))
+        b = GaussianMixtureBelief.uniform(np.column_stack([rooms, np.full(3, th)]), cov)
         assert views_tell_apart(b, ctx.graph, w, ctx.sensor, ctx.cfg.neighbourhood_radius, ctx.grid, ctx.lidar), th
