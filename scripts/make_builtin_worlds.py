@@ -100,9 +100,13 @@ def main():
                                    + yaml.safe_dump(mz, sort_keys=False, default_flow_style=None))
     (OUT / "four_rooms.yaml").write_text(head + yaml.safe_dump(four_rooms(), sort_keys=False, default_flow_style=None))
     sys.path.insert(0, str(OUT.parents[2]))
-    from m3p.world.generate import office_world
+    from m3p.world.generate import office_world, rooms_world, with_lidar
 
     (OUT / "office.yaml").write_text(head + yaml.safe_dump(office_world(), sort_keys=False, default_flow_style=None))
+    # `m3p world rooms --rows 2 --cols 2 --lidar`: the lidar demo's world
+    (OUT / "lidar_rooms.yaml").write_text(head + yaml.safe_dump({**with_lidar(rooms_world(2, 2, seed=0)),
+                                                                "name": "lidar-rooms"},
+                                                               sort_keys=False, default_flow_style=None))
 
 
 if __name__ == "__main__":

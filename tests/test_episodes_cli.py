@@ -74,6 +74,18 @@ def test_demo_runs_and_writes_its_figures(tmp_path):
     assert s["correct"] and s["collisions"] == 0
 
 
+def test_the_lidar_demo_localizes_by_the_laser_alone_and_its_replay_holds_the_scans(tmp_path):
+    r = _cli("demo", "--lidar", "--no-animation", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    d = tmp_path / "runs" / "demo-lidar"
+    s = json.loads((d / "summary.json").read_text())
+    assert s["world"] == "lidar-rooms" and s["correct"] and s["certified"] and s["collisions"] == 0
+    from m3p.viz.replay import replay_data
+
+    steps = replay_data(d)["steps"]
+    assert all(st["scan"] is not None and st["det"] == [] for st in steps)
+
+
 def test_json_mode_prints_exactly_one_object(tmp_path):
     r = _cli("run", "maze", "--true-pose", "3.4", "0.6", "-1.57", "--json", "--out", str(tmp_path / "o"), "--no-animation")
     assert r.returncode == 0, r.stderr

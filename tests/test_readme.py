@@ -35,6 +35,10 @@ def test_the_builtin_worlds_regenerate_from_the_repository_alone():
     data = ROOT / "src" / "m3p" / "world" / "data"
     assert mod.maze(ROOT / "scripts" / "data" / "edpl_maze.json") == yaml.safe_load((data / "maze.yaml").read_text())
     assert mod.four_rooms() == yaml.safe_load((data / "four_rooms.yaml").read_text())
+    from m3p.world.generate import rooms_world, with_lidar
+
+    lidar = yaml.safe_load((data / "lidar_rooms.yaml").read_text())
+    assert lidar == {**with_lidar(rooms_world(2, 2, seed=0)), "name": "lidar-rooms"}
 
 
 def test_the_readme_parameters_example_is_the_committed_config_and_is_accepted():

@@ -26,6 +26,7 @@ from .errors import ConfigError, M3PError
 from .planning.registry import AGENTS, PLANNERS
 
 DEMO_POSE = (3.4, 0.6, -1.57)
+DEMO_LIDAR_POSE = (2.17, 1.77, 1.35)  # lidar-rooms: a start that must drive out of its room
 
 
 class _Parser(argparse.ArgumentParser):
@@ -182,7 +183,9 @@ def build_parser():
     rb.add_argument("--seed", type=_seed, default=0, help="the planner's seed (default 0)")
     rb.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     d = sub.add_parser("demo", help="the maze from the authors' kidnapped pose; figures in runs/demo")
-    d.add_argument("--out", type=Path, default=Path("runs/demo"), help="output directory (default runs/demo)")
+    d.add_argument("--out", type=Path, help="output directory (default runs/demo, with --lidar runs/demo-lidar)")
+    d.add_argument("--lidar", action="store_true",
+                   help="instead: a robot with a lidar and no markers in look-alike rooms (the built-in lidar-rooms)")
     d.add_argument("--no-animation", action="store_true", help="skip episode.gif")
     v = sub.add_parser("view", help="write RUN_DIR/replay.html: the episode replayed in a browser")
     v.add_argument("run_dir", type=Path, help="a directory written by `m3p run --out`")
@@ -360,9 +363,10 @@ def _dispatch(args):
     if args.cmd == "world":
         return _generate_world(args)
     if args.cmd == "demo":
-        return _run(world_spec="maze", seed=0, true_pose=DEMO_POSE, planner="m3p", path_planner="grid",
-                    weight_model="detection", max_time=300.0, out=args.out, as_json=False,
-                    animation=not args.no_animation)
+        out = args.out or Path("runs/demo-lidar" if args.lidar else "runs/demo")
+        return _run(world_spec="lidar-rooms" if args.lidar else "maze", seed=0,
+                    true_pose=DEMO_LIDAR_POSE if args.lidar else DEMO_POSE, planner="m3p", path_planner="grid",
+                    weight_model="detection", max_time=300.0, out=out, as_json=False, animation=not args.no_animation)
     return _run(world_spec=args.world, seed=args.seed, true_pose=args.true_pose, planner=args.planner,
                 path_planner=args.path_planner, weight_model=args.weight_model, max_time=args.max_time,
                 out=args.out, as_json=args.json, animation=not args.no_animation,

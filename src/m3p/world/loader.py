@@ -34,7 +34,8 @@ SENSOR_KEYS = {  # file key -> (config field, degrees?)
 LIDAR_KEYS = {k: (k, False) for k in ("angle_min", "angle_max", "beams", "range_min", "range_max", "range_std")}
 MOTION_KEYS = {k: (k, False) for k in (
     "dt", "max_speed", "max_turn_rate", "speed_std", "speed_std_growth", "turn_rate_std", "turn_rate_std_growth")}
-BUILTIN = {"maze": "maze.yaml", "four-rooms": "four_rooms.yaml", "office": "office.yaml"}
+BUILTIN = {"maze": "maze.yaml", "four-rooms": "four_rooms.yaml", "office": "office.yaml",
+           "lidar-rooms": "lidar_rooms.yaml"}
 
 
 def builtin_worlds() -> dict:
@@ -43,7 +44,8 @@ def builtin_worlds() -> dict:
     for name in BUILTIN:
         w = load_world(name)
         out[name] = (f"{len(w.landmark_ids)} landmarks ({len(np.unique(w.landmark_ids))} ids, "
-                     f"{len(w.unique_ids)} unique), {len(w.walls)} walls, bounds {list(map(float, w.bounds))}")
+                     f"{len(w.unique_ids)} unique), {len(w.walls)} walls, bounds {list(map(float, w.bounds))}"
+                     + (f", {len(w.obstacles)} obstacles, a lidar" if w.lidar is not None else ""))
     return out
 
 
