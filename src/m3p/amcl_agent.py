@@ -1,7 +1,7 @@
 """The AMCL baseline as an agent (``m3p run/bench --planner amcl``): what a Nav2 user runs today.
 
 AMCL's global localization (m3p.belief.amcl: uniform particles, the likelihood field, KLD
-sampling) with its recovery motions: first a spin in place (Nav2's old auto-localization), then
+sampling) with its recovery motions: first a spin in place (as Nav2's old auto-localization), then
 random collision-free waypoints driven on AMCL's pose (what a user does after re-spreading the
 particles), until the heaviest cluster's covariance is under the thresholds (``localized``).
 AMCL has no certificate: its estimate is never ``certified``, and it cannot say ``ambiguous``.
@@ -19,7 +19,9 @@ from .belief.amcl import AMCLFilter
 from .belief.mixture import GaussianMixtureBelief
 from .config import Config
 from .geometry import se2_between, se2_compose
-from .planning.baselines import RandomWaypointPlanner, SpinBackupPlanner
+from .planning.base import Decision
+from .planning.baselines import RandomWaypointPlanner
+from .planning.policy import SpinPolicy
 from .planning.registry import AMCL as NAME
 from .rng import make_streams
 
@@ -39,9 +41,9 @@ class AMCLAgent:
         streams = make_streams(seed)
         self.filter = AMCLFilter(world, self.config.amcl, streams.amcl)
         self._rng = streams.planner
-        self._spin, self._random = SpinBackupPlanner(self.context), RandomWaypointPlanner(self.context)
-        self.planner = self._spin
+        self.planner = RandomWaypointPlanner(self.context)
         self.planner.name = NAME  # its replans are AMCL's in the episode's records
+        self._spun = False
         self.lookalikes, self.hypotheses, self.ambiguous = None, None, False
         self.t, self.phase, self.policy = 0.0, LOCALIZING, None
         self.decisions, self.events, self._listeners = [], [], []
@@ -133,6 +135,14 @@ class AMCLAgent:
         reach = self.world.robot_radius + STOP_DISTANCE
         return bool(np.any((ahead > 0) & (ahead < reach + v * self.motion.dt) & (side < reach)))
 
+    def _spin(self) -> Decision:
+        """The first recovery: a full turn in place at half the turn rate (no backing up: the
+        scanner does not see behind the robot)."""
+        self._spun = True
+        rate = 0.5 * self.motion.cfg.max_turn_rate
+        sign = 1.0 if self._rng.random() < 0.5 else -1.0
+        return Decision(policy=SpinPolicy(sign * rate, int(round(2.0 * np.pi / rate / self.motion.dt))))
+
     def _recover(self) -> Command:
         """The recovery motions: one spin, then random waypoints, each replanned when done."""
         b = self.belief
@@ -142,10 +152,7 @@ class AMCLAgent:
             reason = self.planner.needs_replan(self.policy, b, b.ids.copy())
         self._blocked = ""
         if reason:
-            if self.policy is not None and self.planner is self._spin:
-                self.planner = self._random
-                self.planner.name = NAME
-            d = self.planner.plan(b, rng=self._rng)
+            d = self.planner.plan(b, rng=self._rng) if self._spun else self._spin()
             self.policy = d.policy
             self.replans += 1
             self.decisions.append(d)

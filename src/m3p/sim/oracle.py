@@ -18,8 +18,11 @@ from ..planning.graph import id_incidence
 
 
 def oracle_travel_time(ctx, belief, truth) -> float | None:
-    """Seconds, or None if no node separates every hypothesis (or none is reachable). ``ctx``:
-    the agent's PlanningContext (its graph and grid paths)."""
+    """Seconds, or None if no node separates every hypothesis (or none is reachable), or where
+    the robot has a lidar (views told apart by ids bound a marker robot, not a laser's).
+    ``ctx``: the agent's PlanningContext (its graph and grid paths)."""
+    if ctx.lidar is not None:
+        return None
     world, sensor, motion_cfg, graph, gridplanner = ctx.world, ctx.sensor, ctx.world.motion, ctx.graph, ctx.paths
     truth = np.asarray(truth, dtype=float)
     e = np.hypot(*(belief.means[:, :2] - truth[:2]).T) + 0.3 * np.abs(angle_diff(belief.means[:, 2], truth[2]))
