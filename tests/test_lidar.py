@@ -271,3 +271,33 @@ def test_a_view_that_tells_lidar_rooms_apart_is_found_however_far_it_is():
     for th in (-2.5, 0.0, 1.6):
         b = GaussianMixtureBelief.uniform(np.column_stack([rooms, np.full(3, th)]), cov)
         assert views_tell_apart(b, ctx.graph, w, ctx.sensor, ctx.cfg.neighbourhood_radius, ctx.grid, ctx.lidar), th
+
+
+@pytest.mark.parametrize("truth", [(2.2, 1.5, -2.62), (1.2, 2.0, -1.9), (2.6, 0.8, 3.0)])
+def test_a_belief_that_pruned_the_truth_takes_it_back_from_the_look_alike_places(truth):
+    """The belief holds only the mirror room's pose, which sees no box where the truth sees one;
+    the look-alike places still track the truth: the belief takes it back, and the answer is
+    the truth, never the mirror."""
+    from m3p import LocalizationAgent
+    from m3p.belief import GaussianMixtureBelief
+    from m3p.belief.lookalikes import LookAlikes
+    from m3p.config import Config
+
+    w = _lidar_rooms((5.0, 2.2))
+    truth = np.array(truth)
+    mirror = truth + [3.5, 0.0, 0.0]
+    lidar, rng = LidarSensor(w), np.random.default_rng(5)
+    agent = LocalizationAgent(w, "m3p", seed=0, config=Config())
+    cmd = agent.step([], scan=lidar.sample(truth, rng=rng))
+    while agent.phase == "initializing":
+        assert cmd.v == 0.0
+        cmd = agent.step([], (0.0, 0.0, 0.1), scan=lidar.sample(truth, rng=rng))
+    cov = np.diag([0.02, 0.02, 0.02]) ** 2
+    agent.lookalikes = LookAlikes(GaussianMixtureBelief.uniform(np.array([truth, mirror]), cov))
+    agent.belief = GaussianMixtureBelief(mirror[None], cov[None], np.zeros(1), np.zeros(1), np.array([7]))
+    for _ in range(30):  # the robot stands still
+        agent.observe([], (0.0, 0.0, 0.1), scan=lidar.sample(truth, rng=rng))
+        assert not (agent.localized and agent.estimate.x > 3.5)
+    e = pose_residual(agent.belief.means, truth)
+    assert (np.hypot(e[:, 0], e[:, 1]) < 0.05).any()
+    assert agent.localized and abs(agent.estimate.x - truth[0]) < 0.05

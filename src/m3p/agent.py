@@ -493,17 +493,23 @@ class LocalizationAgent:
 
     def _open_hypotheses(self):
         """The belief with the look-alike places not yet told from its heaviest mode, each at its
-        log-odds against it."""
-        b = self.belief
-        if self.lookalikes is None or len(b) == 0:
-            return b
-        means, covs, odds, ids = self.lookalikes.open_places(b)
-        if len(ids) == 0:
-            return b
-        lw = b.log_weights[b.best()] - odds
-        return GaussianMixtureBelief(np.concatenate([b.means, means]), np.concatenate([b.covs, covs]),
-                                     np.concatenate([b.log_weights, lw]), np.concatenate([b.beta, np.zeros(len(ids))]),
-                                     np.concatenate([b.ids, ids]), b.misses)
+        log-odds against it. A place that the recent scans favour decisively (``CERTIFIED_NATS``)
+        over that mode joins the belief itself, at that mode's weight: the belief pruned the truth
+        on evidence that does not tell places apart, and the places kept it (a lidar's scan
+        matches in look-alike rooms); from then on the belief's own updates judge them. Where the
+        world has a lidar only, for now: with markers it changes published episodes (one maze
+        start in 85), whose tables must be re-run before it extends to them."""
+        if self.lookalikes is None or len(self.belief) == 0:
+            return self.belief
+        means, covs, odds, ids = self.lookalikes.open_places(self.belief)
+        better = (odds <= -CERTIFIED_NATS) & (self.tracker.scan_model is not None)
+        if better.any():
+            top = self.belief.log_weights[self.belief.best()]
+            self.belief = _with_modes(self.belief, means[better], covs[better], np.full(int(better.sum()), top),
+                                      ids[better])
+            self._event("adopt", ids=ids[better], means=means[better], modes=len(self.belief))
+        b, rest = self.belief, ~better
+        return _with_modes(b, means[rest], covs[rest], b.log_weights[b.best()] - odds[rest], ids[rest])
 
     def _judge(self) -> bool:
         """Whether the map offers no view that tells the hypotheses apart (asked again whenever
@@ -575,3 +581,13 @@ class LocalizationAgent:
 
 def _id_set(belief) -> frozenset:
     return frozenset(int(i) for i in belief.ids)
+
+
+def _with_modes(b, means, covs, log_weights, ids):
+    """The belief ``b`` and the modes ``means``, ``covs`` at ``log_weights`` (log-weights of
+    ``b``'s scale), labelled ``ids``."""
+    if len(ids) == 0:
+        return b
+    return GaussianMixtureBelief(np.concatenate([b.means, means]), np.concatenate([b.covs, covs]),
+                                 np.concatenate([b.log_weights, log_weights]),
+                                 np.concatenate([b.beta, np.zeros(len(ids))]), np.concatenate([b.ids, ids]), b.misses)

@@ -396,7 +396,7 @@ class ScanConfig(_Validated):
     hit_std: float = 0.05  # m: a return's distance to the nearest wall (AMCL's sigma_hit: the scanner's and the map's error)
     z_rand: float = 0.05  # share of returns from what the map does not hold (people, furniture), uniform in range
     max_beams: int = 60  # beams used of a scan, evenly spread (neighbours' errors are correlated)
-    outlier_dist: float = 0.3  # m: a return farther than this from every wall does not pull the pose
+    outlier_dist: float = 0.15  # m (3 hit_std): a return farther than this from every wall does not pull the pose, and tells
     through_margin: float = 0.15  # m: a return this far beyond the wall a mode expects sees through it
     p_dropout: float = 0.05  # a beam that should hit a wall within range returns nothing (glass, black paint)
     iterations: int = 5  # Gauss-Newton steps of the scan match
