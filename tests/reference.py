@@ -640,3 +640,18 @@ def scan_match(model, mean, cov, ranges, angles, temper):
     far = ok & ~through & (d > c.outlier)
     explained = ok & ~through & (d <= c.outlier)
     return x, P, gain, ll_k.sum(), float(through.sum() + drop.sum() + far.sum()), float(explained.sum())
+
+
+def points_in_polygon(points, polygon):
+    """m3p.geometry.points_in_polygons for one polygon: (N,) whether each point lies inside the
+    polygon (P, 2), the even-odd rule over every edge at once."""
+    pts = np.asarray(points, dtype=float)
+    poly = np.asarray(polygon, dtype=float)
+    x, y = pts[:, 0:1], pts[:, 1:2]
+    x1, y1 = poly[:, 0][None, :], poly[:, 1][None, :]
+    x2, y2 = np.roll(poly[:, 0], -1)[None, :], np.roll(poly[:, 1], -1)[None, :]
+    cond = (y1 > y) != (y2 > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xint = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
+    inside = cond & (x < xint)
+    return (inside.sum(axis=1) % 2) == 1

@@ -131,6 +131,24 @@ def test_the_compiled_clearance_equals_the_numpy_one(building):
         np.testing.assert_array_equal(nearest_segment_distance(pts, segs), point_segment_distance(pts, segs).min(axis=1))
 
 
+def test_the_compiled_inside_test_of_the_obstacles_is_the_even_odd_rule_of_each():
+    from m3p.geometry import points_in_polygons, polygon_edges
+
+    rng = np.random.default_rng(4)
+    star = [[2.0 + (1.0 if k % 2 else 0.4) * np.cos(k * np.pi / 5), 2.0 + (1.0 if k % 2 else 0.4) * np.sin(k * np.pi / 5)]
+            for k in range(10)]  # a concave polygon
+    polys = [np.array(star), np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]),
+             np.array([[0.5, 0.5], [3.0, 0.8], [1.0, 3.5]])]  # overlapping the others
+    pts = rng.uniform(-0.5, 3.5, (4000, 2))
+    pts[:50] = np.concatenate(polys)[rng.integers(0, 17, 50)]  # vertices: the rule's edge cases
+    edges = np.concatenate([polygon_edges(p) for p in polys])
+    starts = np.cumsum([0] + [len(p) for p in polys])
+    want = np.any([reference.points_in_polygon(pts, p) for p in polys], axis=0)
+    np.testing.assert_array_equal(points_in_polygons(pts, edges, starts), want)
+    assert 500 < want.sum() < 3500
+    assert not points_in_polygons(pts, np.zeros((0, 4)), [0]).any()
+
+
 def test_the_compiled_merge_moments_equal_the_numpy_ones():
     from m3p.belief.mixture import _group_moments
 

@@ -135,18 +135,28 @@ def polygon_edges(polygon):
     return np.concatenate([p, np.roll(p, -1, axis=0)], axis=1)
 
 
-def points_in_polygon(points, polygon):
-    """Even-odd rule: (N,) bool, True where a point lies inside the polygon (P, 2)."""
-    pts = np.asarray(points, dtype=float)
-    poly = np.asarray(polygon, dtype=float)
-    x, y = pts[:, 0:1], pts[:, 1:2]
-    x1, y1 = poly[:, 0][None, :], poly[:, 1][None, :]
-    x2, y2 = np.roll(poly[:, 0], -1)[None, :], np.roll(poly[:, 1], -1)[None, :]
-    cond = (y1 > y) != (y2 > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xint = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
-    inside = cond & (x < xint)
-    return (inside.sum(axis=1) % 2) == 1
+def points_in_polygons(points, edges, starts):
+    """(N,) bool: whether each point (N, 2) lies inside any of the polygons whose edges (E, 4)
+    are ``edges[starts[k]:starts[k + 1]]`` (the even-odd rule), compiled."""
+    p = np.ascontiguousarray(np.asarray(points, dtype=float)[:, :2])
+    return _points_in_polygons(p, np.ascontiguousarray(edges, dtype=float), np.asarray(starts, dtype=np.int64))
+
+
+@njit
+def _points_in_polygons(p, e, starts):
+    out = np.zeros(p.shape[0], dtype=np.bool_)
+    for n in range(p.shape[0]):
+        x, y = p[n, 0], p[n, 1]
+        for k in range(starts.shape[0] - 1):
+            odd = False
+            for j in range(starts[k], starts[k + 1]):
+                x1, y1, x2, y2 = e[j, 0], e[j, 1], e[j, 2], e[j, 3]
+                if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
+                    odd = not odd
+            if odd:
+                out[n] = True
+                break
+    return out
 
 
 def segments_intersect_proper(segments):

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import LidarConfig, MotionConfig, SensorConfig
-from ..geometry import nearest_segment_distance, point_segment_distance, points_in_polygon, polygon_edges
+from ..geometry import nearest_segment_distance, point_segment_distance, points_in_polygons, polygon_edges
 from ..jit import njit
 from .occupancy import OccupancyGrid
 
@@ -54,6 +54,8 @@ class World:
         box = np.array([[b[0], b[1], b[2], b[1]], [b[2], b[1], b[2], b[3]],
                         [b[2], b[3], b[0], b[3]], [b[0], b[3], b[0], b[1]]], dtype=float)
         object.__setattr__(self, "colliders", np.concatenate(edges + [box], axis=0))  # the map's cells aside
+        sides = np.cumsum([0] + [len(p) for p in self.obstacles])  # the obstacles' edges among the colliders
+        object.__setattr__(self, "_solid", (np.concatenate(edges[1:] + [np.zeros((0, 4))]), sides))
         map_walls = self.occupancy.boundary_segments() if self.occupancy is not None else np.zeros((0, 4))
         object.__setattr__(self, "map_walls", map_walls)
         object.__setattr__(self, "occluders", np.concatenate(edges + [map_walls], axis=0))
@@ -102,8 +104,8 @@ class World:
         d = nearest_segment_distance(pts, colliders)
         b = self.bounds
         outside = (pts[:, 0] < b[0]) | (pts[:, 0] > b[2]) | (pts[:, 1] < b[1]) | (pts[:, 1] > b[3])
-        for poly in self.obstacles:
-            outside |= points_in_polygon(pts, poly)
+        if len(self.obstacles):
+            outside |= points_in_polygons(pts, *self._solid)
         d = np.where(outside, -d, d)
         if self.occupancy is not None:
             d = np.minimum(d, self.occupancy.signed_distance(pts))
