@@ -637,8 +637,8 @@ def scan_match(model, mean, cov, ranges, angles, temper):
     ll_k = np.where(ok, np.where(through, c.log_rand, ret), np.where(drop, c.log_drop, 0.0))
     dx = pose_residual(x, mean)
     gain = temper * ll_k.sum() - 0.5 * dx @ Pinv @ dx + 0.5 * (np.log(np.linalg.det(P)) - np.log(np.linalg.det(cov)))
-    far = ok & ~through & (d > c.outlier)
-    explained = ok & ~through & (d <= c.outlier)
+    far = ok & ~through & ((d > c.outlier) | (ranges < expect - c.through))
+    explained = ok & ~through & ~far
     return x, P, gain, ll_k.sum(), float(through.sum() + drop.sum() + far.sum()), float(explained.sum())
 
 

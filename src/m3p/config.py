@@ -390,14 +390,14 @@ class PlannerConfig(_Validated):
 class ScanConfig(_Validated):
     """How a laser scan weighs and moves each mode (m3p.belief.scan_update): a likelihood field
     as AMCL's (each return's distance to the map's nearest wall), each mode matched to the scan
-    by Gauss-Newton from its mean, and the beams that see through a wall the mode expects, or
-    return nothing where it expects one, counted against it."""
+    by Gauss-Newton from its mean, and the beams that see through a wall the mode expects, stop
+    short of it, or return nothing where it expects one, counted against it."""
 
     hit_std: float = 0.05  # m: a return's distance to the nearest wall (AMCL's sigma_hit: the scanner's and the map's error)
     z_rand: float = 0.05  # share of returns from what the map does not hold (people, furniture), uniform in range
     max_beams: int = 60  # beams used of a scan, evenly spread (neighbours' errors are correlated)
     outlier_dist: float = 0.15  # m (3 hit_std): a return farther than this from every wall does not pull the pose, and tells
-    through_margin: float = 0.15  # m: a return this far beyond the wall a mode expects sees through it
+    through_margin: float = 0.15  # m: a return this far beyond (or short of) the wall a mode expects tells against it
     p_dropout: float = 0.05  # a beam that should hit a wall within range returns nothing (glass, black paint)
     iterations: int = 5  # Gauss-Newton steps of the scan match
     # the global initialization's grid (m3p.belief.scan_init): coarser is faster on a large floor

@@ -9,10 +9,11 @@ half the log ratio of the covariances' determinants. The log-likelihood of a ret
 likelihood field (a Gaussian of its distance to the nearest wall, mixed with a uniform share
 z_rand), except where the beam reaches beyond the wall the matched pose expects (ray cast at the
 match): it has seen through that wall, and is only a random return; a beam that returns nothing
-where the pose expects a wall within range is a dropout. Those two, and a return farther than
-``outlier`` from every wall (a wall where the pose expects free space, or an unmapped thing), are
-the scan's items against the mode: what tells two look-alike poses apart, not how well either
-fits; the other returns are the ones it explains.
+where the pose expects a wall within range is a dropout. Those two, a return ``through`` short
+of the range the pose expects and one farther than ``outlier`` from every wall (a wall where the
+pose expects free space, or an unmapped thing, which every mode's items then hold alike) are the
+scan's items against the mode: what tells two look-alike poses apart, not how well either fits;
+the other returns are the ones it explains.
 """
 
 from __future__ import annotations
@@ -147,8 +148,9 @@ def _final_pass(x, Pinv, r, angles, ca, sa, c, temper, fd, fx0, fy0, fres, fcap,
                 eidx, esegs, H):
     """At the match x, in one pass over the beams (each return's field read once): the Hessian
     H (as :func:`_normal_equations`) and the scan's log-likelihood, its items against the pose
-    (a beam that sees through a wall the pose expects, returns nothing where it expects one, or
-    returns from farther than ``outlier`` from every wall) and the returns the pose explains."""
+    (a beam that sees through a wall the pose expects, returns nothing where it expects one,
+    returns short of it or from farther than ``outlier`` from every wall) and the returns the
+    pose explains."""
     for i in range(3):
         for j in range(3):
             H[i, j] = Pinv[i, j]
@@ -180,7 +182,7 @@ def _final_pass(x, Pinv, r, angles, ca, sa, c, temper, fd, fx0, fy0, fres, fcap,
         hit = c.log_hit_norm - 0.5 * d * d / c.hit_var
         m = max(hit, c.log_rand)
         ll += m + math.log(math.exp(hit - m) + math.exp(c.log_rand - m))
-        if d > c.outlier:
+        if d > c.outlier or rk < expect - c.through:
             items += 1.0
         else:
             explained += 1.0
