@@ -301,3 +301,24 @@ def test_a_belief_that_pruned_the_truth_takes_it_back_from_the_look_alike_places
     e = pose_residual(agent.belief.means, truth)
     assert (np.hypot(e[:, 0], e[:, 1]) < 0.05).any()
     assert agent.localized and abs(agent.estimate.x - truth[0]) < 0.05
+
+
+def test_a_return_short_of_the_wall_a_pose_expects_counts_against_it_even_beside_a_wall():
+    """A shelf 0.12 m deep along a wall, seen at a glancing angle: its returns land within the
+    outlier distance of the wall, yet they stop short of where a map without the shelf puts the
+    wall, which tells that map's pose from the pose in the map that holds it."""
+    from m3p.belief.scan_update import ScanModel
+    from m3p.config import ScanConfig
+
+    room = {"name": "room", "bounds": [0, 0, 4, 3], "walls": [[0, 0, 4, 0], [4, 0, 4, 3], [4, 3, 0, 3], [0, 3, 0, 0]],
+            "landmarks": [], "lidar": LIDAR}
+    shelf = [[1.5, 0.0], [2.3, 0.0], [2.3, 0.12], [1.5, 0.12]]
+    bare, shelved = world_from_dict(room), world_from_dict(room | {"obstacles": [shelf]})
+    cfg = ScanConfig(max_beams=271)
+    rng = np.random.default_rng(3)
+    pose = np.array([0.5, 0.3, -0.2])  # the shelf's end and top from 1-2 m, along the wall
+    r, a = ScanModel(shelved, cfg).beams(LidarSensor(shelved).sample(pose, rng=rng))
+    cov = np.diag([0.01, 0.01, 0.01])[None] ** 2
+    items = [ScanModel(w, cfg).update(pose[None], cov, np.zeros(1, dtype=np.int64), r[None], a, 1.0)[4][0]
+             for w in (shelved, bare)]
+    assert items[0] <= 1 and items[1] >= items[0] + 6, items
