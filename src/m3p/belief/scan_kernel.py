@@ -38,6 +38,7 @@ class ScanConstants(NamedTuple):
     log_drop: float  # log(p_dropout)
     outlier: float  # m
     through: float  # m
+    turn: float  # rad: an item must hold for the pose turned this much either way
     range_min: float
     range_max: float
     iterations: int
@@ -163,7 +164,9 @@ def _final_pass(x, Pinv, r, angles, ca, sa, c, temper, fd, fx0, fy0, fres, fcap,
         if not (rk >= c.range_min and rk <= c.range_max):
             if expect < c.range_max - c.through:
                 ll += c.log_drop
-                items += 1.0
+                lo, hi = _turned(x, angles[k], expect, c, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
+                if hi < c.range_max - c.through:
+                    items += 1.0
             continue
         cs, sn = ct * ca[k] - st * sa[k], st * ca[k] + ct * sa[k]
         d, gx, gy = read_one(x[0] + rk * cs, x[1] + rk * sn, fd, fx0, fy0, fres, fcap)
@@ -177,17 +180,33 @@ def _final_pass(x, Pinv, r, angles, ca, sa, c, temper, fd, fx0, fy0, fres, fcap,
             H[2, 2] += w * J2 * J2
         if rk > expect + c.through:
             ll += c.log_rand
-            items += 1.0
+            lo, hi = _turned(x, angles[k], expect, c, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
+            if rk > hi + c.through:
+                items += 1.0
             continue
         hit = c.log_hit_norm - 0.5 * d * d / c.hit_var
         m = max(hit, c.log_rand)
         ll += m + math.log(math.exp(hit - m) + math.exp(c.log_rand - m))
-        if d > c.outlier or rk < expect - c.through:
+        short = False
+        if rk < expect - c.through:
+            lo, hi = _turned(x, angles[k], expect, c, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
+            short = rk < lo - c.through
+        if d > c.outlier or short:
             items += 1.0
         else:
             explained += 1.0
     H[1, 0], H[2, 0], H[2, 1] = H[0, 1], H[0, 2], H[1, 2]
     return ll, items, explained
+
+
+@njit(nogil=True)
+def _turned(x, angle, expect, c, ex0, ey0, ecell, enx, eny, estart, eidx, esegs):
+    """(lo, hi): the least and greatest range the beam at ``angle`` expects (``expect`` from the
+    pose ``x``) from ``x`` turned by -turn, 0 and +turn: an item holds only for all three (a beam
+    along a wall or past a corner's edge changes its range by metres with a heading's error)."""
+    a = _cast_one(x[0], x[1], x[2] + angle - c.turn, c.range_max, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
+    b = _cast_one(x[0], x[1], x[2] + angle + c.turn, c.range_max, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
+    return min(a, b, expect), max(a, b, expect)
 
 
 def constants(cfg, lidar) -> ScanConstants:
@@ -196,5 +215,6 @@ def constants(cfg, lidar) -> ScanConstants:
         hit_var=cfg.hit_std ** 2,
         log_hit_norm=math.log((1.0 - cfg.z_rand) / (math.sqrt(2.0 * math.pi) * cfg.hit_std)),
         log_rand=math.log(cfg.z_rand / lidar.range_max), log_drop=math.log(cfg.p_dropout),
-        outlier=float(cfg.outlier_dist), through=float(cfg.through_margin), range_min=float(lidar.range_min),
+        outlier=float(cfg.outlier_dist), through=float(cfg.through_margin), turn=float(cfg.item_turn),
+        range_min=float(lidar.range_min),
         range_max=float(lidar.range_max), iterations=int(cfg.iterations))
