@@ -1,6 +1,7 @@
 """The lidar's pieces: the scan type, the world's ``lidar:`` block and the ray caster."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -322,3 +323,24 @@ def test_a_return_short_of_the_wall_a_pose_expects_counts_against_it_even_beside
     items = [ScanModel(w, cfg).update(pose[None], cov, np.zeros(1, dtype=np.int64), r[None], a, 1.0)[4][0]
              for w in (shelved, bare)]
     assert items[0] <= 1 and items[1] >= items[0] + 6, items
+
+
+def test_the_global_initialization_keeps_the_truth_where_a_look_alike_fits_the_scan_better():
+    """The office's walls are point-symmetric: a scan matches the truth and its mirror, and
+    residuals (a corner's edge, a wall's grazing beam) can favour the mirror by several nats (at
+    the first pose, by 6 nats, enough to drop the truth on weight alone); the truth stays among
+    the first modes (so the places the certificate tests hold it), from that pose and others."""
+    from m3p.belief.scan_init import scan_prior
+    from m3p.belief.scan_update import ScanModel
+    from m3p.config import Config
+
+    w = load_world(Path(__file__).resolve().parents[1] / "docs" / "worlds" / "office-lidar.yaml")
+    cfg = Config()
+    sensor, model = LidarSensor(w), ScanModel(w, cfg.scan)
+    rng = np.random.default_rng(29)
+    poses = np.vstack([np.repeat([[1.392289, 1.953794, 1.038492]], 4, axis=0), w.sample_free(6, rng=rng, margin=0.15)])
+    for truth in poses:
+        b = scan_prior(model, w, *model.beams(sensor.sample(truth, rng=rng)), cfg.init.likelihood_temper,
+                       cfg.tracker.delta_w)
+        e = pose_residual(b.means, truth)
+        assert ((np.hypot(e[:, 0], e[:, 1]) < 0.05) & (np.abs(e[:, 2]) < 0.05)).any(), truth

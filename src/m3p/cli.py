@@ -153,7 +153,7 @@ def build_parser():
     r.add_argument("--max-time", type=_positive, default=300.0, help="simulated seconds at most (default 300)")
     r.add_argument("--config", type=Path, metavar="FILE",
                    help="parameters (YAML or JSON: {section: {parameter: value}}, sections tracker, init, graph, "
-                        "planner, detector); what it does not name keeps its default")
+                        "planner, detector, scan, amcl); what it does not name keeps its default")
     r.add_argument("--p-miss", type=_probability, default=0.0, help="true sensor misses each visible landmark with P")
     r.add_argument("--false-positive-rate", type=_nonneg, default=0.0,
                    help="expected spurious detections per scan (ids in and not in the map)")

@@ -6,7 +6,8 @@ with a tolerance widened by how far the grid can be off at its range (half a ste
 turn times the range), as correlative matchers score a coarse level; the local maxima of that
 score over position and heading are the candidates. Each is matched to the scan from its grid
 pose (m3p.belief.scan_update: Gauss-Newton, the grid cell its prior) and weighed by the scan's
-evidence; those within ``delta_w`` of the best, at distinct places, are the belief's modes.
+evidence; those within ``delta_w`` of the best, and those whose items do not tell them from the
+best (look-alikes whose residuals happen to weigh less), at distinct places, are the belief's modes.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def scan_prior(model, world, ranges, angles, temper: float, delta_w: float) -> G
     """The modes of the poses that explain a scan's beams (``ranges`` (K,) m, inf for no
     return, at ``angles`` (K,) rad: :meth:`ScanModel.beams`) in ``world``: each a Gaussian from
     its match, weighed by the scan's evidence tempered by ``temper``; modes lighter than
-    ``delta_w`` times the heaviest are dropped."""
+    ``delta_w`` times the heaviest are dropped unless the scan's items do not tell them apart."""
     cfg = model.cfg
     step, n_turn = float(cfg.init_step), max(1, int(math.ceil(2.0 * math.pi / cfg.init_turn)))
     pts = _free_grid(world, step)
@@ -44,8 +45,11 @@ def scan_prior(model, world, ranges, angles, temper: float, delta_w: float) -> G
     means = np.column_stack([pts[cand[:, 0]], ths[cand[:, 1]]])
     covs = np.repeat(np.diag([step ** 2, step ** 2, turn ** 2])[None], len(means), axis=0)
     m, P, gain, *_ = model.update(means, covs, np.zeros(len(means), dtype=np.int64), ranges[None], angles, temper)
-    m, P, gain, *_ = model.update(m, P, np.zeros(len(m), dtype=np.int64), ranges[None], angles, temper)
-    keep = np.flatnonzero(gain >= gain.max() + math.log(delta_w))
+    m, P, gain, _, items, _ = model.update(m, P, np.zeros(len(m), dtype=np.int64), ranges[None], angles, temper)
+    # a pose the scan's items do not tell from the best is a look-alike however its residuals
+    # weigh: kept (light), so that the places the certificate tests hold it
+    alike = model.telling(items[None], len(angles))[0] == 0
+    keep = np.flatnonzero((gain >= gain.max() + math.log(delta_w)) | alike)
     keep = keep[distinct_places(m[keep], P[keep], -gain[keep])]
     return GaussianMixtureBelief(m[keep], P[keep], gain[keep] - gain[keep].max(), np.zeros(len(keep)),
                                  np.arange(len(keep)))
