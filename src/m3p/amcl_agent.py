@@ -75,6 +75,7 @@ class AMCLAgent:
 
     @property
     def modes(self) -> list[Estimate]:
+        """AMCL's clusters as estimates, heaviest first (its pose the first)."""
         b = self.belief
         return [Estimate(*map(float, b.means[k]), b.covs[k], float(np.exp(b.log_weights[k])), int(b.ids[k]))
                 for k in range(len(b))]
