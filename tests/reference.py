@@ -636,14 +636,13 @@ def scan_match(model, mean, cov, ranges, angles, temper):
     drop = ~ok & (expect < c.range_max - c.through)
     ll_k = np.where(ok, np.where(through, c.log_rand, ret), np.where(drop, c.log_drop, 0.0))
     turned = np.stack([expect] + [cast_rays(model.edges.segs, (x + [0, 0, s])[None], angles, c.range_max)[0]
-                                  for s in (-c.turn, c.turn)])  # an item holds for the pose turned either way
-    lo, hi = turned.min(axis=0), turned.max(axis=0)
+                                  for s in (-c.turn, c.turn)])  # a short return is short of the pose turned either way
+    lo = turned.min(axis=0)
     dx = pose_residual(x, mean)
     gain = temper * ll_k.sum() - 0.5 * dx @ Pinv @ dx + 0.5 * (np.log(np.linalg.det(P)) - np.log(np.linalg.det(cov)))
     far = ok & ~through & ((d > c.outlier) | (ranges < lo - c.through))
     explained = ok & ~through & ~far
-    items = (through & (ranges > hi + c.through)).sum() + (drop & (hi < c.range_max - c.through)).sum() + far.sum()
-    return x, P, gain, ll_k.sum(), float(items), float(explained.sum())
+    return x, P, gain, ll_k.sum(), float(through.sum() + drop.sum() + far.sum()), float(explained.sum())
 
 
 def points_in_polygon(points, polygon):

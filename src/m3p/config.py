@@ -398,7 +398,7 @@ class ScanConfig(_Validated):
     max_beams: int = 60  # beams used of a scan, evenly spread (neighbours' errors are correlated)
     outlier_dist: float = 0.15  # m (3 hit_std): a return farther than this from every wall does not pull the pose, and tells
     through_margin: float = 0.15  # m: a return this far beyond (or short of) the wall a mode expects tells against it
-    item_turn: float = 0.03  # rad: a beam tells against a pose only if it does for the pose turned this much either way
+    item_turn: float = 0.03  # rad: a short return tells against a pose only if short for it turned this much either way
     p_dropout: float = 0.05  # a beam that should hit a wall within range returns nothing (glass, black paint)
     iterations: int = 5  # Gauss-Newton steps of the scan match
     # the global initialization's grid (m3p.belief.scan_init): coarser is faster on a large floor

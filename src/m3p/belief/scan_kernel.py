@@ -38,7 +38,7 @@ class ScanConstants(NamedTuple):
     log_drop: float  # log(p_dropout)
     outlier: float  # m
     through: float  # m
-    turn: float  # rad: an item must hold for the pose turned this much either way
+    turn: float  # rad: a short return must be short of the pose turned this much either way
     range_min: float
     range_max: float
     iterations: int
@@ -164,9 +164,7 @@ def _final_pass(x, Pinv, r, angles, ca, sa, c, temper, fd, fx0, fy0, fres, fcap,
         if not (rk >= c.range_min and rk <= c.range_max):
             if expect < c.range_max - c.through:
                 ll += c.log_drop
-                lo, hi = _turned(x, angles[k], expect, c, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
-                if hi < c.range_max - c.through:
-                    items += 1.0
+                items += 1.0
             continue
         cs, sn = ct * ca[k] - st * sa[k], st * ca[k] + ct * sa[k]
         d, gx, gy = read_one(x[0] + rk * cs, x[1] + rk * sn, fd, fx0, fy0, fres, fcap)
@@ -180,17 +178,14 @@ def _final_pass(x, Pinv, r, angles, ca, sa, c, temper, fd, fx0, fy0, fres, fcap,
             H[2, 2] += w * J2 * J2
         if rk > expect + c.through:
             ll += c.log_rand
-            lo, hi = _turned(x, angles[k], expect, c, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
-            if rk > hi + c.through:
-                items += 1.0
+            items += 1.0
             continue
         hit = c.log_hit_norm - 0.5 * d * d / c.hit_var
         m = max(hit, c.log_rand)
         ll += m + math.log(math.exp(hit - m) + math.exp(c.log_rand - m))
         short = False
         if rk < expect - c.through:
-            lo, hi = _turned(x, angles[k], expect, c, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
-            short = rk < lo - c.through
+            short = rk < _turned(x, angles[k], expect, c, ex0, ey0, ecell, enx, eny, estart, eidx, esegs) - c.through
         if d > c.outlier or short:
             items += 1.0
         else:
@@ -201,12 +196,12 @@ def _final_pass(x, Pinv, r, angles, ca, sa, c, temper, fd, fx0, fy0, fres, fcap,
 
 @njit(nogil=True)
 def _turned(x, angle, expect, c, ex0, ey0, ecell, enx, eny, estart, eidx, esegs):
-    """(lo, hi): the least and greatest range the beam at ``angle`` expects (``expect`` from the
-    pose ``x``) from ``x`` turned by -turn, 0 and +turn: an item holds only for all three (a beam
-    along a wall or past a corner's edge changes its range by metres with a heading's error)."""
+    """The least range the beam at ``angle`` expects (``expect`` from the pose ``x``) from ``x``
+    turned by -turn, 0 and +turn: a short return is an item only short of all three (a beam
+    along a wall or past a corner's edge shortens by metres with a heading's error)."""
     a = _cast_one(x[0], x[1], x[2] + angle - c.turn, c.range_max, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
     b = _cast_one(x[0], x[1], x[2] + angle + c.turn, c.range_max, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
-    return min(a, b, expect), max(a, b, expect)
+    return min(a, b, expect)
 
 
 def constants(cfg, lidar) -> ScanConstants:
