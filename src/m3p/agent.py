@@ -117,7 +117,24 @@ class _InitState:
     settled: bool = False
 
 
-class LocalizationAgent:
+class EventSource:
+    """What an agent keeps of its events (``events``, ``_listeners`` and its clock ``t`` are the
+    agent's) and hands to its listeners."""
+
+    def subscribe(self, on_event=None, on_decision=None):
+        """Hand every event (a dict with "t" and "type") to ``on_event`` and every Decision of
+        the planner to ``on_decision`` as they happen, whatever :attr:`events` keeps."""
+        self._listeners.append((on_event, on_decision))
+
+    def _event(self, type_, **data):
+        ev = {"t": round(self.t, 6), "type": type_, **data}
+        self.events.append(ev)
+        for on_event, _ in self._listeners:
+            if on_event is not None:
+                on_event(ev)
+
+
+class LocalizationAgent(EventSource):
     """Global localization of one robot in ``world`` with ``planner`` (a name of
     :data:`m3p.planning.registry.PLANNERS` or a :class:`~m3p.planning.base.Planner`).
 
@@ -223,18 +240,6 @@ class LocalizationAgent:
         m = b.means[k]
         return Estimate(float(m[0]), float(m[1]), float(m[2]), b.covs[k].copy(), float(np.exp(b.log_weights[k])),
                         int(b.ids[k]))
-
-    def subscribe(self, on_event=None, on_decision=None):
-        """Hand every event (a dict with "t" and "type") to ``on_event`` and every Decision of
-        the planner to ``on_decision`` as they happen, whatever :attr:`events` keeps."""
-        self._listeners.append((on_event, on_decision))
-
-    def _event(self, type_, **data):
-        ev = {"t": round(self.t, 6), "type": type_, **data}
-        self.events.append(ev)
-        for on_event, _ in self._listeners:
-            if on_event is not None:
-                on_event(ev)
 
     # ------------------------------------------------------------------ the cycle
     def step(self, detections, odometry=None, bumped: bool = False, scan=None) -> Command:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .agent import LOCALIZED, LOCALIZING, Command, Estimate, make_context
+from .agent import LOCALIZED, LOCALIZING, Command, Estimate, EventSource, make_context
 from .belief.amcl import AMCLFilter
 from .belief.mixture import GaussianMixtureBelief
 from .config import Config
@@ -28,7 +28,7 @@ from .rng import make_streams
 STOP_DISTANCE = 0.03  # m beyond the robot's radius: a return this near in its path stops it
 
 
-class AMCLAgent:
+class AMCLAgent(EventSource):
     """AMCL and its recovery motions in ``world`` (which must have a lidar); ``seed`` fixes the
     particles' noise and the waypoints."""
 
@@ -85,17 +85,6 @@ class AMCLAgent:
         if f.odom_at_update is None:
             return f.best().mean
         return se2_compose(f.best().mean, se2_between(f.odom_at_update, f.odom))
-
-    def subscribe(self, on_event=None, on_decision=None):
-        """As :meth:`m3p.agent.LocalizationAgent.subscribe`."""
-        self._listeners.append((on_event, on_decision))
-
-    def _event(self, type_, **data):
-        ev = {"t": round(self.t, 6), "type": type_, **data}
-        self.events.append(ev)
-        for on_event, _ in self._listeners:
-            if on_event is not None:
-                on_event(ev)
 
     # ------------------------------------------------------------------ the cycle
     def step(self, detections, odometry=None, bumped: bool = False, scan=None) -> Command:

@@ -135,13 +135,19 @@ def _normal_equations(x, mu, Pinv, r, ca, sa, c, temper, fd, fx0, fy0, fres, fca
         g[0] += w * J0 * d
         g[1] += w * J1 * d
         g[2] += w * J2 * d
-        H[0, 0] += w * J0 * J0
-        H[0, 1] += w * J0 * J1
-        H[0, 2] += w * J0 * J2
-        H[1, 1] += w * J1 * J1
-        H[1, 2] += w * J1 * J2
-        H[2, 2] += w * J2 * J2
+        _add_jtj(H, w, J0, J1, J2)
     H[1, 0], H[2, 0], H[2, 1] = H[0, 1], H[0, 2], H[1, 2]
+
+
+@njit(nogil=True, inline="always")
+def _add_jtj(H, w, J0, J1, J2):
+    """H's upper triangle += w J^T J for one return's Jacobian (J0, J1, J2)."""
+    H[0, 0] += w * J0 * J0
+    H[0, 1] += w * J0 * J1
+    H[0, 2] += w * J0 * J2
+    H[1, 1] += w * J1 * J1
+    H[1, 2] += w * J1 * J2
+    H[2, 2] += w * J2 * J2
 
 
 @njit(nogil=True)
@@ -169,13 +175,7 @@ def _final_pass(x, Pinv, r, angles, ca, sa, c, temper, fd, fx0, fy0, fres, fcap,
         cs, sn = ct * ca[k] - st * sa[k], st * ca[k] + ct * sa[k]
         d, gx, gy = read_one(x[0] + rk * cs, x[1] + rk * sn, fd, fx0, fy0, fres, fcap)
         if d <= c.outlier:
-            J0, J1, J2 = gx, gy, rk * (gy * cs - gx * sn)
-            H[0, 0] += w * J0 * J0
-            H[0, 1] += w * J0 * J1
-            H[0, 2] += w * J0 * J2
-            H[1, 1] += w * J1 * J1
-            H[1, 2] += w * J1 * J2
-            H[2, 2] += w * J2 * J2
+            _add_jtj(H, w, gx, gy, rk * (gy * cs - gx * sn))
         if rk > expect + c.through:
             ll += c.log_rand
             items += 1.0
