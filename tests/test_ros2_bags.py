@@ -28,20 +28,32 @@ def _cli(*args, cwd):
     return subprocess.run(M3P + list(args), capture_output=True, text=True, cwd=cwd, timeout=600)
 
 
-def test_a_recorded_episode_replays_to_the_same_localization(building, tmp_path):
-    live = _cli("run", str(building), "--seed", "1", "--out", "live", "--bag", "live/episode.mcap",
+def _live(world, tmp_path):
+    """``m3p run`` of ``world``, seed 1, recording live/episode.mcap: its summary (localized, correct)."""
+    live = _cli("run", str(world), "--seed", "1", "--out", "live", "--bag", "live/episode.mcap",
                 "--no-animation", "--json", cwd=tmp_path)
     assert live.returncode == 0, live.stderr
     s_live = json.loads(live.stdout)
     assert s_live["localized"] and s_live["correct"]
-    rp = _cli("replay", "live/episode.mcap", "--world", str(building), "--out", "rp", "--json", cwd=tmp_path)
+    return s_live
+
+
+def _replayed(world, tmp_path, s_live):
+    """``m3p replay`` of live/episode.mcap: its summary, checked to localize correctly at the live
+    run's time and pose."""
+    rp = _cli("replay", "live/episode.mcap", "--world", str(world), "--out", "rp", "--json", cwd=tmp_path)
     assert rp.returncode == 0, rp.stderr
     s = json.loads(rp.stdout)
-    assert s["localized"] and s["correct"] and s["ground_truth"]
+    assert s["localized"] and s["correct"]
     assert s["localized_at_stamp_s"] == pytest.approx(s_live["time_to_localize_s"], abs=1e-6)
     ev = [json.loads(line) for line in (tmp_path / "live" / "events.jsonl").read_text().splitlines()]
-    pose_live = next(e["pose"] for e in ev if e["type"] == "localized")
-    assert np.allclose(s["pose"], pose_live, atol=1e-6)
+    assert np.allclose(s["pose"], next(e["pose"] for e in ev if e["type"] == "localized"), atol=1e-6)
+    return s
+
+
+def test_a_recorded_episode_replays_to_the_same_localization(building, tmp_path):
+    s = _replayed(building, tmp_path, _live(building, tmp_path))
+    assert s["ground_truth"]
     assert s["modes_over_time"][-1][1] == 1
     for f in ("m3p.mcap", "summary.json", "log.npz", "replay.html"):
         assert (tmp_path / "rp" / f).stat().st_size > 0
@@ -55,7 +67,7 @@ def test_a_recorded_episode_replays_to_the_same_localization(building, tmp_path)
             last = r.deserialize(raw, c.msgtype)
     assert topics == {"/m3p/pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
                       "/m3p/modes": "geometry_msgs/msg/PoseArray", "/m3p/cmd_vel": "geometry_msgs/msg/Twist"}
-    assert (last.pose.pose.position.x, last.pose.pose.position.y) == pytest.approx(tuple(pose_live[:2]), abs=1e-6)
+    assert (last.pose.pose.position.x, last.pose.pose.position.y) == pytest.approx(tuple(s["pose"][:2]), abs=1e-6)
 
 
 def _bag(path, odo_stamps, det_stamps, class_id="3"):
@@ -133,12 +145,7 @@ def lidar_rooms(tmp_path_factory):
 
 
 def test_a_recorded_lidar_episode_replays_to_the_same_localization(lidar_rooms, tmp_path):
-    # seed 1: a start that needs motion and replans
-    live = _cli("run", str(lidar_rooms), "--seed", "1", "--out", "live", "--bag", "live/episode.mcap",
-                "--no-animation", "--json", cwd=tmp_path)
-    assert live.returncode == 0, live.stderr
-    s_live = json.loads(live.stdout)
-    assert s_live["localized"] and s_live["correct"]
+    s_live = _live(lidar_rooms, tmp_path)  # seed 1: a start that needs motion and replans
     from rosbags.highlevel import AnyReader
 
     with AnyReader([tmp_path / "live" / "episode.mcap"]) as r:
@@ -147,13 +154,8 @@ def test_a_recorded_lidar_episode_replays_to_the_same_localization(lidar_rooms, 
         assert con.msgtype == "sensor_msgs/msg/LaserScan" and con.msgcount == steps
         first = r.deserialize(next(r.messages(connections=[con]))[2], con.msgtype)
     assert len(first.ranges) == 271 and first.angle_min == pytest.approx(-2.356)
-    rp = _cli("replay", "live/episode.mcap", "--world", str(lidar_rooms), "--out", "rp", "--json", cwd=tmp_path)
-    assert rp.returncode == 0, rp.stderr
-    s = json.loads(rp.stdout)
-    assert s["localized"] and s["correct"] and s["scans"] == steps and s_live["replans"] >= 1
-    assert s["localized_at_stamp_s"] == pytest.approx(s_live["time_to_localize_s"], abs=1e-6)
-    ev = [json.loads(line) for line in (tmp_path / "live" / "events.jsonl").read_text().splitlines()]
-    assert np.allclose(s["pose"], next(e["pose"] for e in ev if e["type"] == "localized"), atol=1e-6)
+    s = _replayed(lidar_rooms, tmp_path, s_live)
+    assert s["scans"] == steps and s_live["replans"] >= 1
 
 
 def test_laser_scans_clock_the_cycles_each_with_the_latest_detections_before_it(tmp_path):

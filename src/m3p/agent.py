@@ -457,7 +457,7 @@ class LocalizationAgent(EventSource):
         self.belief, info = self._advance(u, dt, det)
         if self.lookalikes is not None:  # (None for a belief given to the agent, not initialized by it)
             self._step_places(u, dt, det)
-        self.hypotheses = self._open_hypotheses()
+        self.hypotheses = self._take_back_and_open_places()
         if self._calibration is not None:
             self._calibration.update(info)
         if info.pruned:
@@ -496,14 +496,14 @@ class LocalizationAgent(EventSource):
         k = self.belief.best()
         return self.lookalikes.margin(self.belief.means[k], self.belief.covs[k]) >= CERTIFIED_NATS
 
-    def _open_hypotheses(self):
-        """The belief with the look-alike places not yet told from its heaviest mode, each at its
-        log-odds against it. A place that the recent scans favour decisively (``CERTIFIED_NATS``)
-        over that mode joins the belief itself, at that mode's weight: the belief pruned the truth
-        on evidence that does not tell places apart, and the places kept it (a lidar's scan
-        matches in look-alike rooms); from then on the belief's own updates judge them. Where the
-        world has a lidar only, for now: with markers it changes published episodes (one maze
-        start in 85), whose tables must be re-run before it extends to them."""
+    def _take_back_and_open_places(self):
+        """Take into the belief every look-alike place that the recent scans favour decisively
+        (``CERTIFIED_NATS``) over its heaviest mode, at that mode's weight; return the belief with
+        the places not yet told from that mode, each at its log-odds against it (the
+        hypotheses). The belief may prune the truth on evidence that does not tell places apart
+        while its place keeps it (a lidar's scan matches in look-alike rooms); once taken back,
+        the belief's own updates judge it. With a lidar only: with markers it changes published
+        episodes (one maze start in 85), whose tables must be re-run first."""
         if self.lookalikes is None or len(self.belief) == 0:
             return self.belief
         means, covs, odds, ids = self.lookalikes.open_places(self.belief)
