@@ -640,13 +640,9 @@ def scan_match(model, mean, cov, ranges, angles, temper):
     lo = turned.min(axis=0)
     dx = pose_residual(x, mean)
     gain = temper * ll_k.sum() - 0.5 * dx @ Pinv @ dx + 0.5 * (np.log(np.linalg.det(P)) - np.log(np.linalg.det(cov)))
-    side = c.shift * np.column_stack([-np.sin(th), np.cos(th), np.zeros_like(th)])  # either side of each beam
-    hi = np.max([expect] + [[cast_rays(model.edges.segs, (x + s * side[k])[None], angles[k:k + 1], c.range_max)[0, 0]
-                             for k in range(len(angles))] for s in (-1.0, 1.0)], axis=0)
     far = ok & ~through & ((d > c.outlier) | (ranges < lo - c.through))
     explained = ok & ~through & ~far
-    items = (through & (ranges > hi + c.through)).sum() + (drop & (hi < c.range_max - c.through)).sum() + far.sum()
-    return x, P, gain, ll_k.sum(), float(items), float(explained.sum())
+    return x, P, gain, ll_k.sum(), float(through.sum() + drop.sum() + far.sum()), float(explained.sum())
 
 
 def points_in_polygon(points, polygon):

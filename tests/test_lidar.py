@@ -344,25 +344,3 @@ def test_the_global_initialization_keeps_the_truth_where_a_look_alike_fits_the_s
                        cfg.tracker.delta_w)
         e = pose_residual(b.means, truth)
         assert ((np.hypot(e[:, 0], e[:, 1]) < 0.05) & (np.abs(e[:, 2]) < 0.05)).any(), truth
-
-
-@pytest.mark.parametrize("name", ["office-lidar", "maze-lidar", "rooms-4x4-lidar"])
-def test_a_pose_a_centimetre_off_the_truth_has_no_telling_items_from_beams_that_graze_an_edge(name):
-    """A look-alike place's pose settles about a centimetre off the truth; a beam that grazes a
-    corner's edge then passes it where that pose expects it hit (or hits it where that pose expects
-    it passed), scan after scan. Those beams must not tell the truth's place from its mirror: from
-    200 free poses each, a pose ~1 cm and ~3 mrad off the truth is charged at most a stray item, and
-    never the three that make a telling item (without the shift test: 11-19% of poses, some three)."""
-    from m3p.belief.scan_update import ScanModel
-    from m3p.config import ScanConfig
-
-    w = load_world(Path(__file__).resolve().parents[1] / "docs" / "worlds" / f"{name}.yaml")
-    rng = np.random.default_rng(5)
-    truth = w.sample_free(200, rng=rng, margin=0.25)
-    off = truth + np.column_stack([rng.normal(0.0, 0.007, (200, 2)), rng.normal(0.0, 0.003, 200)])
-    model, sensor = ScanModel(w, ScanConfig()), LidarSensor(w)
-    scans = [model.beams(sensor.sample(p, rng=rng)) for p in truth]
-    ranges, angles = np.array([r for r, _ in scans]), scans[0][1]
-    cov = np.repeat(np.diag([1e-4, 1e-4, 1e-4])[None] ** 2, 200, axis=0)
-    items = model.update(off, cov, np.arange(200), ranges, angles, 1.0)[4]
-    assert (items >= 3).sum() == 0 and items.mean() <= 0.06, (np.sort(items)[-5:], items.mean())

@@ -399,9 +399,6 @@ class ScanConfig(_Validated):
     outlier_dist: float = 0.15  # m (3 hit_std): a return farther than this from every wall does not pull the pose, and tells
     through_margin: float = 0.15  # m: a return this far beyond (or short of) the wall a mode expects tells against it
     item_turn: float = 0.03  # rad: a short return tells against a pose only if short for it turned this much either way
-    # m: a return beyond the wall (or none where one is expected) tells only if so for the pose shifted this
-    # far to either side of the beam (a place's pose settles a centimetre or so off the truth)
-    item_shift: float = 0.03
     p_dropout: float = 0.05  # a beam that should hit a wall within range returns nothing (glass, black paint)
     iterations: int = 5  # Gauss-Newton steps of the scan match
     # the global initialization's grid (m3p.belief.scan_init): coarser is faster on a large floor
@@ -415,7 +412,6 @@ class ScanConfig(_Validated):
         "max_beams": dict(lo=1, hi=10_000, integer=True),
         "outlier_dist": dict(lo=0, lo_open=True),
         "item_turn": dict(lo=0, hi=0.5),
-        "item_shift": dict(lo=0, hi=1.0),
         "through_margin": dict(lo=0, lo_open=True),
         "p_dropout": dict(lo=0, hi=1, lo_open=True, hi_open=True),
         "iterations": dict(lo=1, hi=50, integer=True),

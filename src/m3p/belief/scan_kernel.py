@@ -39,7 +39,6 @@ class ScanConstants(NamedTuple):
     outlier: float  # m
     through: float  # m
     turn: float  # rad: a short return must be short of the pose turned this much either way
-    shift: float  # m: a return beyond the wall (or none) must be so for the pose shifted this much either side
     range_min: float
     range_max: float
     iterations: int
@@ -169,11 +168,9 @@ def _final_pass(x, Pinv, r, angles, ca, sa, c, temper, fd, fx0, fy0, fres, fcap,
         rk = r[k]
         expect = _cast_one(x[0], x[1], x[2] + angles[k], c.range_max, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
         if not (rk >= c.range_min and rk <= c.range_max):
-            far_wall = c.range_max - c.through
-            if expect < far_wall:
+            if expect < c.range_max - c.through:
                 ll += c.log_drop
-                if _shifted(x, angles[k], expect, c, ex0, ey0, ecell, enx, eny, estart, eidx, esegs) < far_wall:
-                    items += 1.0
+                items += 1.0
             continue
         cs, sn = ct * ca[k] - st * sa[k], st * ca[k] + ct * sa[k]
         d, gx, gy = read_one(x[0] + rk * cs, x[1] + rk * sn, fd, fx0, fy0, fres, fcap)
@@ -181,8 +178,7 @@ def _final_pass(x, Pinv, r, angles, ca, sa, c, temper, fd, fx0, fy0, fres, fcap,
             _add_jtj(H, w, gx, gy, rk * (gy * cs - gx * sn))
         if rk > expect + c.through:
             ll += c.log_rand
-            if rk > _shifted(x, angles[k], expect, c, ex0, ey0, ecell, enx, eny, estart, eidx, esegs) + c.through:
-                items += 1.0
+            items += 1.0
             continue
         hit = c.log_hit_norm - 0.5 * d * d / c.hit_var
         m = max(hit, c.log_rand)
@@ -208,19 +204,6 @@ def _turned(x, angle, expect, c, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
     return min(a, b, expect)
 
 
-@njit(nogil=True)
-def _shifted(x, angle, expect, c, ex0, ey0, ecell, enx, eny, estart, eidx, esegs):
-    """The greatest range the beam at ``angle`` expects (``expect`` from the pose ``x``) from
-    ``x`` and from ``x`` shifted by ``shift`` to either side of the beam: a return beyond the wall,
-    or none where a wall is expected, is an item only so for all three (a beam that grazes a
-    corner's edge passes it or hits it with a centimetre of the pose's error)."""
-    th = x[2] + angle
-    px, py = -math.sin(th) * c.shift, math.cos(th) * c.shift
-    a = _cast_one(x[0] + px, x[1] + py, th, c.range_max, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
-    b = _cast_one(x[0] - px, x[1] - py, th, c.range_max, ex0, ey0, ecell, enx, eny, estart, eidx, esegs)
-    return max(a, b, expect)
-
-
 def constants(cfg, lidar) -> ScanConstants:
     """The kernel's scalars from a ScanConfig and the world's LidarConfig."""
     return ScanConstants(
@@ -228,5 +211,5 @@ def constants(cfg, lidar) -> ScanConstants:
         log_hit_norm=math.log((1.0 - cfg.z_rand) / (math.sqrt(2.0 * math.pi) * cfg.hit_std)),
         log_rand=math.log(cfg.z_rand / lidar.range_max), log_drop=math.log(cfg.p_dropout),
         outlier=float(cfg.outlier_dist), through=float(cfg.through_margin), turn=float(cfg.item_turn),
-        shift=float(cfg.item_shift), range_min=float(lidar.range_min),
+        range_min=float(lidar.range_min),
         range_max=float(lidar.range_max), iterations=int(cfg.iterations))
