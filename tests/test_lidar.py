@@ -344,3 +344,25 @@ def test_the_global_initialization_keeps_the_truth_where_a_look_alike_fits_the_s
                        cfg.tracker.delta_w)
         e = pose_residual(b.means, truth)
         assert ((np.hypot(e[:, 0], e[:, 1]) < 0.05) & (np.abs(e[:, 2]) < 0.05)).any(), truth
+
+
+def test_a_scan_match_lands_within_half_a_centimetre_of_the_truth():
+    """The likelihood field's distances are within half a cell of the walls', and a match settles
+    up to that far off: a look-alike place's pose then sits off the truth by enough for beams
+    that graze a corner to count against it, scan after scan, until its mirror is certified.
+    From 200 free poses in each world, started ~2 cm and ~10 mrad off, the match lands at a
+    median within 7 mm of the truth (with the 2 cm field: 8-10 mm)."""
+    from m3p.belief.scan_update import ScanModel
+    from m3p.config import ScanConfig
+
+    for name in ("office-lidar", "maze-lidar", "rooms-4x4-lidar"):
+        w = load_world(Path(__file__).resolve().parents[1] / "docs" / "worlds" / f"{name}.yaml")
+        rng = np.random.default_rng(11)
+        truth = w.sample_free(200, rng=rng, margin=0.25)
+        start = truth + np.column_stack([rng.normal(0.0, 0.02, (200, 2)), rng.normal(0.0, 0.01, 200)])
+        model, sensor = ScanModel(w, ScanConfig()), LidarSensor(w)
+        scans = [model.beams(sensor.sample(p, rng=rng)) for p in truth]
+        ranges, angles = np.array([r for r, _ in scans]), scans[0][1]
+        cov = np.repeat(np.diag([0.05, 0.05, 0.05])[None] ** 2, 200, axis=0)
+        e = pose_residual(model.update(start, cov, np.arange(200), ranges, angles, 1.0)[0], truth)
+        assert np.median(np.hypot(e[:, 0], e[:, 1])) <= 0.007, name

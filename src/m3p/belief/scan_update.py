@@ -14,6 +14,11 @@ from . import scan_kernel
 from .lookalikes import CERTIFIED_NATS
 
 
+# the scan match's likelihood field: its distances are within half a cell of the walls', and a
+# mode's match (a look-alike place's too) settles up to that far off; at 2 cm a place's pose
+# sat ~1 cm off the truth, enough for beams grazing a corner to charge it an item scan after scan
+FIELD_RESOLUTION = 0.01  # m
+
 # a scan's items (beams that see through a wall, miss one or return from free space) are many,
 # and one pose error shows in several: a mode is charged one telling item for every this share of
 # the beams (3 at least) by which its items exceed the best-explaining mode's at that scan, so that
@@ -34,7 +39,8 @@ class ScanModel:
         self.tell_units = math.ceil(CERTIFIED_NATS / math.log((1.0 - p_nominal) / p_nominal))
         self.sensor = LidarSensor(world, max_beams=cfg.max_beams)
         self.edges = self.sensor.grid
-        self.field = DistanceField(world.occluders, world.bounds, cap=2.0 * cfg.outlier_dist)
+        self.field = DistanceField(world.occluders, world.bounds, cap=2.0 * cfg.outlier_dist,
+                                   resolution=FIELD_RESOLUTION)
         self.consts = scan_kernel.constants(cfg, world.lidar)
 
     def beams(self, scan: LaserScan):
