@@ -537,6 +537,15 @@ class LocalizationAgent(EventSource):
         self.phase = AMBIGUOUS if stuck else LOCALIZING
         return stuck
 
+    def _keyed(self, b):
+        """``b`` with each mode labelled by the look-alike place it stands at (its own id where
+        none): a hypothesis that moves between the belief and the places, or between two places
+        at one pose, is the same hypothesis to the planner's break conditions."""
+        if self.lookalikes is None or self.phase == LOCALIZED:
+            return b
+        keys = self.lookalikes.place_keys(b.means, b.covs, b.ids)
+        return GaussianMixtureBelief(b.means, b.covs, b.log_weights, b.beta, keys, b.misses)
+
     @property
     def temper(self) -> float:
         """The exponent on the next scan's likelihood (and the planner's rollouts')."""
@@ -556,7 +565,8 @@ class LocalizationAgent(EventSource):
             return Command(0.0, 0.0)
         planner, rng = (self._errands, self._errand_rng) if self.phase == LOCALIZED else (self.planner, self._rng)
         b = self.belief if self.phase == LOCALIZED or self.hypotheses is None else self.hypotheses
-        reason = planner.needs_replan(self.policy, b, self._ids_at_plan, check_collision=not self._collision_plan,
+        keyed = self._keyed(b)
+        reason = planner.needs_replan(self.policy, keyed, self._ids_at_plan, check_collision=not self._collision_plan,
                                       planned_ids=self._planned_ids)
         if reason:
             d = planner.plan(b, rng=rng, temper=self.temper)
@@ -568,7 +578,8 @@ class LocalizationAgent(EventSource):
                         on_decision(d)
             log.debug("t=%.1f s replan (%s): %d modes, candidate %d of %d, %.2f s", self.t, reason, len(b), d.chosen,
                       len(d.candidates), d.wall_s)
-            self.policy, self._ids_at_plan, self._planned_ids = d.policy, b.ids.copy(), d.planned_ids
+            self.policy, self._ids_at_plan = d.policy, np.unique(keyed.ids)
+            self._planned_ids = None if d.planned_ids is None else keyed.ids[np.isin(b.ids, d.planned_ids)]
             self._collision_plan = reason == "expected collision"
             self._event("replan", reason=reason, modes=len(b), chosen=d.chosen, fallback=d.fallback, estimated=d.estimated,
                         wall_s=d.wall_s, candidates=[c.to_dict() for c in d.candidates], means=b.means,

@@ -169,6 +169,17 @@ class LookAlikes:
         here[self.place[d2 < SAME_PLACE_D2]] = True
         return here
 
+    def place_keys(self, means, covs, ids) -> np.ndarray:
+        """(M,) a label of each pose ``means`` (M, 3) that stays while it stands at one place: the
+        place's id (``id_base`` + the lowest place index at that pose), else its own of ``ids``."""
+        if len(self.means) == 0 or len(means) == 0:
+            return np.asarray(ids).copy()
+        d = pose_residual(self.means[None, :, :], means[:, None, :])  # (M, members, 3)
+        d2 = np.einsum("mna,mnab,mnb->mn", d, np.linalg.inv(self.covs[None] + covs[:, None]), d)
+        at = np.where(d2 < SAME_PLACE_D2, self.place[None, :], self.n_places)
+        lowest = at.min(axis=1)
+        return np.where(lowest < self.n_places, self.id_base + lowest, ids)
+
     def elsewhere(self, mean, cov) -> np.ndarray:
         """(K, 3) the places that are not at the pose ``mean`` (each its best member's pose): the
         places the certificate tests."""

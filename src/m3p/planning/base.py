@@ -161,4 +161,4 @@ def _modes_changed(ids, at_plan, planned_ids=None) -> bool:
     (``planned_ids``) is redone when one of those is gone."""
     if planned_ids is not None:
         return not np.isin(planned_ids, ids).all()
-    return len(ids) != len(at_plan) or not np.array_equal(np.sort(ids), np.sort(at_plan))
+    return not np.array_equal(np.unique(ids), np.unique(at_plan))
