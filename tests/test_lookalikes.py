@@ -81,3 +81,12 @@ def test_the_verdict_line_says_whether_the_answer_is_certified():
     assert "WRONGLY" in verdict(s)
     s.update(correct=True, certified=True, margin="inf", lookalikes_tested=0)
     assert verdict(s).endswith(", certified against 0 look-alikes (margin inf nats)")
+
+
+def test_a_mode_is_keyed_by_the_lowest_place_at_its_pose_and_elsewhere_by_its_own_id():
+    here, twin = np.array([2.8, 1.2, 0.0]), np.array([7.8, 1.2, 0.0])
+    la = LookAlikes(GaussianMixtureBelief.uniform(np.array([here, here + [0.01, 0, 0], twin]), P0))
+    means = np.array([here + [0.005, 0, 0], twin, [5.0, 2.5, 1.0], here + [0.0, 0.3, 0.0]])
+    keys = la.place_keys(means, np.repeat(P0[None], 4, axis=0), np.array([90, 91, 92, 93]))
+    # places 0 and 1 stand at one pose: both are place 0; a pose at no place keeps its own id
+    assert keys.tolist() == [la.id_base, la.id_base + 2, 92, 93]

@@ -43,12 +43,16 @@ def test_replan_reasons(ctx):
     safe = ctx.path_policy(int(b.ids[0]), _forward(A, 0.1), 0.0)
     assert replan_reason(ctx, safe, b, b.ids) == ""
     assert replan_reason(ctx, safe, b, b.ids[:1]) == "modes changed"
+    # compared by keys (the look-alike place each stands at): two modes of one key are one hypothesis
+    assert replan_reason(ctx, safe, b, np.array([7]), keys=np.array([7, 7])) == ""
+    assert replan_reason(ctx, safe, b, np.array([7]), keys=np.array([7, 8])) == "modes changed"
     safe.steps = safe.horizon_steps
     assert replan_reason(ctx, safe, b, b.ids) == "horizon"
     # driving mode A 0.5 m on takes mode B into the wall within the look-ahead
     risky = ctx.path_policy(int(b.ids[0]), _forward(A, 0.5), 0.0)
     assert replan_reason(ctx, risky, b, b.ids) == "expected collision"
     assert replan_reason(ctx, risky, b, b.ids, check_collision=False) == ""
+    assert replan_reason(ctx, risky, b, np.array([7]), keys=np.array([7, 7])) == "expected collision"  # by ids
     x = A.copy()  # follow it noise-free on mode A's estimate to its end
     for _ in range(200):
         if risky.finished:

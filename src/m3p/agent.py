@@ -537,14 +537,13 @@ class LocalizationAgent(EventSource):
         self.phase = AMBIGUOUS if stuck else LOCALIZING
         return stuck
 
-    def _keyed(self, b):
-        """``b`` with each mode labelled by the look-alike place it stands at (its own id where
+    def _keys(self, b) -> np.ndarray:
+        """(M,) each mode of ``b`` labelled by the look-alike place it stands at (its own id where
         none): a hypothesis that moves between the belief and the places, or between two places
         at one pose, is the same hypothesis to the planner's break conditions."""
         if self.lookalikes is None or self.phase == LOCALIZED:
-            return b
-        keys = self.lookalikes.place_keys(b.means, b.covs, b.ids)
-        return GaussianMixtureBelief(b.means, b.covs, b.log_weights, b.beta, keys, b.misses)
+            return b.ids
+        return self.lookalikes.place_keys(b.means, b.covs, b.ids)
 
     @property
     def temper(self) -> float:
@@ -565,9 +564,9 @@ class LocalizationAgent(EventSource):
             return Command(0.0, 0.0)
         planner, rng = (self._errands, self._errand_rng) if self.phase == LOCALIZED else (self.planner, self._rng)
         b = self.belief if self.phase == LOCALIZED or self.hypotheses is None else self.hypotheses
-        keyed = self._keyed(b)
-        reason = planner.needs_replan(self.policy, keyed, self._ids_at_plan, check_collision=not self._collision_plan,
-                                      planned_ids=self._planned_ids)
+        keys = self._keys(b)
+        reason = planner.needs_replan(self.policy, b, self._ids_at_plan, check_collision=not self._collision_plan,
+                                      planned_ids=self._planned_ids, keys=keys)
         if reason:
             d = planner.plan(b, rng=rng, temper=self.temper)
             if planner is self.planner:
@@ -578,8 +577,8 @@ class LocalizationAgent(EventSource):
                         on_decision(d)
             log.debug("t=%.1f s replan (%s): %d modes, candidate %d of %d, %.2f s", self.t, reason, len(b), d.chosen,
                       len(d.candidates), d.wall_s)
-            self.policy, self._ids_at_plan = d.policy, np.unique(keyed.ids)
-            self._planned_ids = None if d.planned_ids is None else keyed.ids[np.isin(b.ids, d.planned_ids)]
+            self.policy, self._ids_at_plan = d.policy, np.unique(keys)
+            self._planned_ids = None if d.planned_ids is None else keys[np.isin(b.ids, d.planned_ids)]
             self._collision_plan = reason == "expected collision"
             self._event("replan", reason=reason, modes=len(b), chosen=d.chosen, fallback=d.fallback, estimated=d.estimated,
                         wall_s=d.wall_s, candidates=[c.to_dict() for c in d.candidates], means=b.means,

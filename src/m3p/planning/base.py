@@ -121,23 +121,26 @@ class Planner(Protocol):
     def plan(self, belief, *, rng: np.random.Generator, temper: float | None = None) -> Decision:
         """The Decision for ``belief`` (``temper``: the exponent on the rollouts' scans)."""
 
-    def needs_replan(self, policy, belief, ids_at_plan, check_collision: bool = True, planned_ids=None) -> str:
-        """The reason to plan again (Alg. 1's break conditions), or ''."""
+    def needs_replan(self, policy, belief, ids_at_plan, check_collision: bool = True, planned_ids=None,
+                     keys=None) -> str:
+        """The reason to plan again (Alg. 1's break conditions), or '' (``keys``: the labels the
+        modes are compared by, their ids by default)."""
 
 
 def replan_reason(ctx: PlanningContext, policy, belief, ids_at_plan, on_mode_change: bool = True,
-                  check_collision: bool = True, planned_ids=None) -> str:
+                  check_collision: bool = True, planned_ids=None, keys=None) -> str:
     """Alg. 1's break conditions, shared by every planner: no policy yet, the policy finished (a
     bump recovery always runs to its end first), the modes changed, the horizon passed, or (with
     ``check_collision``: not again for a plan made because of one) a live mode is expected to hit
-    an obstacle within ``collision_check_steps``. Returns the reason, or '' to keep going."""
+    an obstacle within ``collision_check_steps``. The modes are compared by ``keys`` ((M,) labels,
+    their ids by default). Returns the reason, or '' to keep going."""
     if policy is None:
         return "start"
     if isinstance(policy, BumpRecovery):  # runs to its end, then the planner starts afresh
         return policy.finished_reason if policy.finished else ""
     if policy.finished:
         return policy.finished_reason
-    if on_mode_change and _modes_changed(belief.ids, ids_at_plan, planned_ids):
+    if on_mode_change and _modes_changed(belief.ids if keys is None else keys, ids_at_plan, planned_ids):
         return "modes changed"
     if policy.expired:
         return "horizon"

@@ -59,10 +59,11 @@ class SafePlanner:
         d.n_modes = len(belief)
         return d
 
-    def needs_replan(self, policy, belief, ids_at_plan, check_collision: bool = True, planned_ids=None) -> str:
+    def needs_replan(self, policy, belief, ids_at_plan, check_collision: bool = True, planned_ids=None,
+                     keys=None) -> str:
         """Alg. 1's break conditions (:func:`m3p.planning.base.replan_reason`): the reason to plan again, or ''."""
         return replan_reason(self.ctx, policy, belief, ids_at_plan, self.replan_on_mode_change, check_collision,
-                             planned_ids)
+                             planned_ids, keys)
 
     def _spin(self, rng, seconds, rate=None):
         rate = 0.5 * self.ctx.motion.cfg.max_turn_rate if rate is None else rate
