@@ -90,3 +90,22 @@ def test_a_mode_is_keyed_by_the_lowest_place_at_its_pose_and_elsewhere_by_its_ow
     keys = la.place_keys(means, np.repeat(P0[None], 4, axis=0), np.array([90, 91, 92, 93]))
     # places 0 and 1 stand at one pose: both are place 0; a pose at no place keeps its own id
     assert keys.tolist() == [la.id_base, la.id_base + 2, 92, 93]
+
+
+def test_place_keys_match_the_exact_distance_to_every_member():
+    from m3p.belief.lookalikes import SAME_PLACE_D2
+    from m3p.geometry import pose_residual
+
+    rng = np.random.default_rng(3)
+    places = np.column_stack([rng.uniform(0, 3, 40), rng.uniform(0, 3, 40), rng.uniform(-3, 3, 40)])
+    la = LookAlikes(GaussianMixtureBelief.uniform(places, P0))
+    means = places[rng.integers(0, 40, 100)] + rng.normal(0, 0.06, (100, 3)) * rng.choice([1.0, 5.0], (100, 1))
+    a = rng.normal(0, 0.04, (100, 3, 3))
+    covs = np.einsum("mab,mcb->mac", a, a) + P0  # wide and narrow, correlated
+    d = pose_residual(la.means[None], means[:, None])
+    d2 = np.einsum("mna,mnab,mnb->mn", d, np.linalg.inv(la.covs[None] + covs[:, None]), d)
+    lowest = np.where(d2 < SAME_PLACE_D2, la.place[None], len(la)).min(axis=1)
+    ids = 1000 + np.arange(100)
+    exact = np.where(lowest < len(la), la.id_base + lowest, ids)
+    keys = la.place_keys(means, covs, ids)
+    assert (keys == exact).all() and 20 < (keys < 1000).sum() < 80  # some at places, some not

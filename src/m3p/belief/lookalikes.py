@@ -172,13 +172,19 @@ class LookAlikes:
     def place_keys(self, means, covs, ids) -> np.ndarray:
         """(M,) a label of each pose ``means`` (M, 3) that stays while it stands at one place: the
         place's id (``id_base`` + the lowest place index at that pose), else its own of ``ids``."""
+        keys = np.asarray(ids).copy()
         if len(self.means) == 0 or len(means) == 0:
-            return np.asarray(ids).copy()
+            return keys
         d = pose_residual(self.means[None, :, :], means[:, None, :])  # (M, members, 3)
-        d2 = np.einsum("mna,mnab,mnb->mn", d, np.linalg.inv(self.covs[None] + covs[:, None]), d)
-        at = np.where(d2 < SAME_PLACE_D2, self.place[None, :], self.n_places)
-        lowest = at.min(axis=1)
-        return np.where(lowest < self.n_places, self.id_base + lowest, ids)
+        # a squared Mahalanobis distance is at least |d|^2 over the covariance's trace: only the
+        # pairs within that bound are tested exactly
+        bound = SAME_PLACE_D2 * (np.trace(covs, axis1=1, axis2=2)[:, None] + np.trace(self.covs, axis1=1, axis2=2))
+        m, n = np.nonzero(np.einsum("mna,mna->mn", d, d) < bound)
+        dd = d[m, n]
+        d2 = np.einsum("ka,kab,kb->k", dd, np.linalg.inv(self.covs[n] + covs[m]), dd)
+        at = np.full(len(means), self.n_places)
+        np.minimum.at(at, m[d2 < SAME_PLACE_D2], self.place[n[d2 < SAME_PLACE_D2]])
+        return np.where(at < self.n_places, self.id_base + at, keys)
 
     def elsewhere(self, mean, cov) -> np.ndarray:
         """(K, 3) the places that are not at the pose ``mean`` (each its best member's pose): the
