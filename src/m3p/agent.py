@@ -538,12 +538,17 @@ class LocalizationAgent(EventSource):
         return stuck
 
     def _keys(self, b) -> np.ndarray:
-        """(M,) each mode of ``b`` labelled by the look-alike place it stands at (its own id where
-        none): a hypothesis that moves between the belief and the places, or between two places
-        at one pose, is the same hypothesis to the planner's break conditions."""
-        if self.lookalikes is None or self.phase == LOCALIZED:
+        """(M,) the labels the planner's break conditions compare the hypotheses ``b`` by: an open
+        look-alike place is labelled by the lowest place at its pose (two places at one pose
+        trade which stands for it, and nothing the planner knows changes); a belief mode keeps its
+        id (its prune is a change the plan must answer: its weight falls to its place's floor)."""
+        la = self.lookalikes
+        if la is None or self.phase == LOCALIZED:
             return b.ids
-        return self.lookalikes.place_keys(b.means, b.covs, b.ids)
+        keys = b.ids.copy()
+        at = (b.ids >= la.id_base) & (b.ids < la.id_base + la.n_places)
+        keys[at] = la.place_keys(b.means[at], b.covs[at], b.ids[at])
+        return keys
 
     @property
     def temper(self) -> float:
