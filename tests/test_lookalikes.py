@@ -109,3 +109,17 @@ def test_place_keys_match_the_exact_distance_to_every_member():
     exact = np.where(lowest < len(la), la.id_base + lowest, ids)
     keys = la.place_keys(means, covs, ids)
     assert (keys == exact).all() and 20 < (keys < 1000).sum() < 80  # some at places, some not
+
+
+def test_the_planner_compares_open_places_by_their_pose_and_belief_modes_by_their_ids():
+    from m3p import LocalizationAgent
+
+    world = _twins(unique=False)
+    here, twin = np.array([2.8, 1.2, 0.0]), np.array([7.8, 1.2, 0.0])
+    agent = LocalizationAgent(world, planner="m3p", seed=0)
+    agent.lookalikes = la = LookAlikes(GaussianMixtureBelief.uniform(np.array([here, here + [0.01, 0, 0], twin]), P0))
+    b = la.id_base
+    hyp = GaussianMixtureBelief(np.array([here, here + [0.01, 0, 0], twin]), np.repeat(P0[None], 3, axis=0),
+                                np.zeros(3), np.zeros(3), np.array([1, b + 1, b + 2]), None)
+    # place 1 stands at place 0's pose: one hypothesis; the belief's mode there keeps its own id
+    assert agent._keys(hyp).tolist() == [1, b, b + 2]
