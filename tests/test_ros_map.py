@@ -130,20 +130,24 @@ def test_a_generated_building_map_loads_with_its_facing_markers(tmp_path):
 
 
 def test_a_kidnapped_robot_localizes_correctly_in_a_map_server_building(tmp_path):
-    """Measured: seeds 0-9 all re-localized correctly after the kidnapping (2x3 look-alike
-    rooms, map at 5 cm, facing markers); three are checked here."""
+    """A localized robot kidnapped (2x3 look-alike rooms, map at 5 cm, facing markers) localizes
+    correctly again; three seeds, each kidnapped 10 s after its first localization (the same
+    seed's episode without the kidnapping says when: one seed fixes the episode)."""
     from m3p.config import Config
     from m3p.sim import EpisodeOptions, run_episode
 
     write_map_world(rooms_world(2, 3, seed=0, wall=0.1), tmp_path / "b.yaml", resolution=0.05, thickness=0.1)
     w = load_world(tmp_path / "b.yaml")
     for seed in (0, 1, 2):
+        first = run_episode(w, Config(max_time=200.0), seed=seed).summary
+        assert first["localized"] and first["correct"], first
         to = w.sample_free(1, rng=np.random.default_rng(1000 + seed), margin=0.05)[0]
-        ep = run_episode(w, Config(max_time=400.0), seed=seed,
-                         options=EpisodeOptions(kidnap_at=40.0, kidnap_to=tuple(map(float, to))))
+        ep = run_episode(w, Config(max_time=first["time_to_localize_s"] + 400.0), seed=seed,
+                         options=EpisodeOptions(kidnap_at=first["time_to_localize_s"] + 10.0,
+                                                kidnap_to=tuple(map(float, to))))
         s = ep.summary
         # localized (the runner requires it after the kidnapping) correctly, from a new
         # initialization: the detector's alarm came with the kidnapping, or just before it
-        # (seed 1: a false alarm on an errand 0.5 s before it, with the certificate required)
+        # (a false alarm on an errand)
         assert s["localized"] and s["correct"] and s["reinits"] >= 1, s
         assert s["kidnap_detected"] or s["false_alarms"] == 1, s
