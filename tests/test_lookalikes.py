@@ -83,13 +83,15 @@ def test_the_verdict_line_says_whether_the_answer_is_certified():
     assert verdict(s).endswith(", certified against 0 look-alikes (margin inf nats)")
 
 
-def test_a_mode_is_keyed_by_the_lowest_place_at_its_pose_and_elsewhere_by_its_own_id():
+def test_a_place_is_keyed_by_the_lowest_place_at_its_pose_and_a_belief_mode_by_its_own_id():
     here, twin = np.array([2.8, 1.2, 0.0]), np.array([7.8, 1.2, 0.0])
     la = LookAlikes(GaussianMixtureBelief.uniform(np.array([here, here + [0.01, 0, 0], twin]), P0))
-    means = np.array([here + [0.005, 0, 0], twin, [5.0, 2.5, 1.0], here + [0.0, 0.3, 0.0]])
-    keys = la.place_keys(means, np.repeat(P0[None], 4, axis=0), np.array([90, 91, 92, 93]))
-    # places 0 and 1 stand at one pose: both are place 0; a pose at no place keeps its own id
-    assert keys.tolist() == [la.id_base, la.id_base + 2, 92, 93]
+    b = la.id_base
+    means = np.array([here + [0.01, 0, 0], twin, here, here + [0.0, 0.3, 0.0]])
+    keys = la.place_keys(means, np.repeat(P0[None], 4, axis=0), np.array([b + 1, b + 2, 1, b]))
+    # places 0 and 1 stand at one pose: both are place 0; a mode of the belief keeps its own id,
+    # and so does a place where no other is
+    assert keys.tolist() == [b, b + 2, 1, b]
 
 
 def test_place_keys_match_the_exact_distance_to_every_member():
@@ -99,16 +101,17 @@ def test_place_keys_match_the_exact_distance_to_every_member():
     rng = np.random.default_rng(3)
     places = np.column_stack([rng.uniform(0, 3, 40), rng.uniform(0, 3, 40), rng.uniform(-3, 3, 40)])
     la = LookAlikes(GaussianMixtureBelief.uniform(places, P0))
-    means = places[rng.integers(0, 40, 100)] + rng.normal(0, 0.06, (100, 3)) * rng.choice([1.0, 5.0], (100, 1))
+    own = rng.integers(0, 40, 100)  # each hypothesis a place, somewhere near its own pose or farther
+    means = places[own] + rng.normal(0, 0.06, (100, 3)) * rng.choice([1.0, 5.0], (100, 1))
     a = rng.normal(0, 0.04, (100, 3, 3))
     covs = np.einsum("mab,mcb->mac", a, a) + P0  # wide and narrow, correlated
     d = pose_residual(la.means[None], means[:, None])
     d2 = np.einsum("mna,mnab,mnb->mn", d, np.linalg.inv(la.covs[None] + covs[:, None]), d)
     lowest = np.where(d2 < SAME_PLACE_D2, la.place[None], len(la)).min(axis=1)
-    ids = 1000 + np.arange(100)
-    exact = np.where(lowest < len(la), la.id_base + lowest, ids)
-    keys = la.place_keys(means, covs, ids)
-    assert (keys == exact).all() and 20 < (keys < 1000).sum() < 80  # some at places, some not
+    exact = la.id_base + np.minimum(lowest, own)
+    keys = la.place_keys(means, covs, la.id_base + own)
+    at_some = (d2 < SAME_PLACE_D2).any(axis=1)
+    assert (keys == exact).all() and 20 < at_some.sum() < 80 and (lowest < own).any()  # near, far, and traded
 
 
 def test_the_planner_compares_open_places_by_their_pose_and_belief_modes_by_their_ids():

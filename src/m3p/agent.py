@@ -542,13 +542,9 @@ class LocalizationAgent(EventSource):
         look-alike place is labelled by the lowest place at its pose (two places at one pose
         trade which stands for it, and nothing the planner knows changes); a belief mode keeps its
         id (its prune is a change the plan must answer: its weight falls to its place's floor)."""
-        la = self.lookalikes
-        if la is None or self.phase == LOCALIZED:
+        if self.lookalikes is None or self.phase == LOCALIZED:
             return b.ids
-        keys = b.ids.copy()
-        at = (b.ids >= la.id_base) & (b.ids < la.id_base + la.n_places)
-        keys[at] = la.place_keys(b.means[at], b.covs[at], b.ids[at])
-        return keys
+        return self.lookalikes.place_keys(b.means, b.covs, b.ids)
 
     @property
     def temper(self) -> float:

@@ -170,21 +170,24 @@ class LookAlikes:
         return here
 
     def place_keys(self, means, covs, ids) -> np.ndarray:
-        """(M,) a label of each pose ``means`` (M, 3) that stays while it stands at one place: the
-        place's id (``id_base`` + the lowest place index at that pose), else its own of ``ids``."""
+        """(M,) the labels of hypotheses (poses ``means`` (M, 3), ``ids``) that stay while two
+        places at one pose trade which stands for it: a place's (``id_base`` + place) is
+        ``id_base`` + the lowest place at its pose; every other id is its own."""
         keys = np.asarray(ids).copy()
-        if len(self.means) == 0 or len(means) == 0:
+        at = np.flatnonzero((keys >= self.id_base) & (keys < self.id_base + self.n_places))
+        if len(at) == 0:
             return keys
-        d = pose_residual(self.means[None, :, :], means[:, None, :])  # (M, members, 3)
+        d = pose_residual(self.means[None, :, :], means[at, None, :])  # (places asked, members, 3)
         # a squared Mahalanobis distance is at least |d|^2 over the covariance's trace: only the
         # pairs within that bound are tested exactly
-        bound = SAME_PLACE_D2 * (np.trace(covs, axis1=1, axis2=2)[:, None] + np.trace(self.covs, axis1=1, axis2=2))
+        bound = SAME_PLACE_D2 * (np.trace(covs[at], axis1=1, axis2=2)[:, None] + np.trace(self.covs, axis1=1, axis2=2))
         m, n = np.nonzero(np.einsum("mna,mna->mn", d, d) < bound)
         dd = d[m, n]
-        d2 = np.einsum("ka,kab,kb->k", dd, np.linalg.inv(self.covs[n] + covs[m]), dd)
-        at = np.full(len(means), self.n_places)
-        np.minimum.at(at, m[d2 < SAME_PLACE_D2], self.place[n[d2 < SAME_PLACE_D2]])
-        return np.where(at < self.n_places, self.id_base + at, keys)
+        near = np.einsum("ka,kab,kb->k", dd, np.linalg.inv(self.covs[n] + covs[at][m]), dd) < SAME_PLACE_D2
+        lowest = keys[at] - self.id_base  # its own place, where the test finds none
+        np.minimum.at(lowest, m[near], self.place[n[near]])
+        keys[at] = self.id_base + lowest
+        return keys
 
     def elsewhere(self, mean, cov) -> np.ndarray:
         """(K, 3) the places that are not at the pose ``mean`` (each its best member's pose): the
