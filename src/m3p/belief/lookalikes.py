@@ -177,13 +177,14 @@ class LookAlikes:
         at = np.flatnonzero((keys >= self.id_base) & (keys < self.id_base + self.n_places))
         if len(at) == 0:
             return keys
+        P = covs[at]
         d = pose_residual(self.means[None, :, :], means[at, None, :])  # (places asked, members, 3)
         # a squared Mahalanobis distance is at least |d|^2 over the covariance's trace: only the
         # pairs within that bound are tested exactly
-        bound = SAME_PLACE_D2 * (np.trace(covs[at], axis1=1, axis2=2)[:, None] + np.trace(self.covs, axis1=1, axis2=2))
+        bound = SAME_PLACE_D2 * (np.trace(P, axis1=1, axis2=2)[:, None] + np.trace(self.covs, axis1=1, axis2=2))
         m, n = np.nonzero(np.einsum("mna,mna->mn", d, d) < bound)
         dd = d[m, n]
-        near = np.einsum("ka,kab,kb->k", dd, np.linalg.inv(self.covs[n] + covs[at][m]), dd) < SAME_PLACE_D2
+        near = np.einsum("ka,kab,kb->k", dd, np.linalg.inv(self.covs[n] + P[m]), dd) < SAME_PLACE_D2
         lowest = keys[at] - self.id_base  # its own place, where the test finds none
         np.minimum.at(lowest, m[near], self.place[n[near]])
         keys[at] = self.id_base + lowest
